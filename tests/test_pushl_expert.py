@@ -7,8 +7,9 @@ import pytest
 
 from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import run_episode
-from policy.pushl.expert import ExpertConfig, ExpertPolicy, target_poses
+from policy.pushl.expert import ExpertConfig, ExpertPolicy, target_poses, wall_excess
 from policy.pushl.env import evaluate_poses
+from transforms.blocks import BLOCK_NAMES, outline_at
 
 
 def test_swapped_targets_tile_the_goal_rectangle() -> None:
@@ -16,7 +17,21 @@ def test_swapped_targets_tile_the_goal_rectangle() -> None:
     assert evaluate_poses(target_poses(True))["success"] is True
 
 
-@pytest.mark.parametrize("seed, max_steps", [(100000, 300), (100022, 300)])
+def test_wall_excess_measures_depth_into_a_wall() -> None:
+    poses = target_poses(False)
+    assert wall_excess(poses) == 0.0
+    # move L1 so that its highest outline vertex sits 5 units past the top wall's face (504)
+    moved = poses.copy()
+    top = outline_at(BLOCK_NAMES[1], moved[1])[:, 1].max()
+    moved[1, 1] += 504.0 - top + 5.0
+    V = outline_at(BLOCK_NAMES[1], moved[1])
+    expected = float(np.clip(V[:, 1] - 503.0, 0.0, None).sum())  # 1 unit of slack
+    assert expected >= 4.0
+    assert wall_excess(moved) == pytest.approx(expected, abs=1e-9)
+
+
+# 100030: before the wall penalty the expert forced L1 through the top wall and lost it
+@pytest.mark.parametrize("seed, max_steps", [(100000, 300), (100022, 300), (100030, 500)])
 def test_expert_solves_fixed_seeds(seed: int, max_steps: int) -> None:
     r = run_episode(ExpertPolicy(), PushLEnv(), seed=seed, max_steps=max_steps)
     assert r.success is True

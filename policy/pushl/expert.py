@@ -15,8 +15,16 @@ Strategy (the same for every episode, so demonstrations are consistent):
    along their +y axis, into the other block's notch); when it is on the far
    side of the rectangle it first goes to a waypoint beside it.
 4. **Phase 3:** push the second block in; any disturbance of the first block
-   is penalised (``disturb_weight``). Disturbing it too much sends the plan
+   is penalised (``disturb_weight``) and the true goal coverage is credited
+   (``coverage_weight``), so pushes that fill the goal count even when the
+   notches jam; a push whose rollout ends in success gets ``success_bonus``
+   (shorter is better). Disturbing the first block too much sends the plan
    back to phase 1.
+
+In every phase, block depth into a wall is penalised (``wall_weight``): the
+kinematic pusher can force a block through a wall, where it is lost. A block
+that is stuck within ``escape_wall_dist`` of a wall is first drawn
+``escape_distance`` towards the arena centre.
 
 Primitives: a contact point on a block face plus either a straight push
 (inward normal or tilted by +-0.4 rad, ``push_lengths``) or a turning push
@@ -46,7 +54,7 @@ import shapely
 import shapely.geometry as sg
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.env import PushLEnv, Snapshot
+from policy.pushl.env import PushLEnv, Snapshot, evaluate_poses
 from transforms.blocks import BLOCK_NAMES, BLOCKS, PUSHER_RADIUS, outline_at
 
 R = PUSHER_RADIUS
@@ -80,6 +88,25 @@ GOAL_RECT = sg.Polygon(
 
 
 GOAL_RECT_BUF = GOAL_RECT.buffer(4.0, join_style="mitre")
+#: Centre of the walls' interior (sim units).
+ARENA_CENTRE = np.array([255.5, 255.5])
+
+
+#: Block outline vertices may reach this far into the walls' inner faces (sim units)
+#: before the expert's objective penalises it (blocks start pressed to walls on seeds <= 50).
+WALL_SLACK = 1.0
+_WALL_LO, _WALL_HI = 7.0 + WALL_SLACK, 504.0 - WALL_SLACK
+
+
+def wall_excess(poses: NDArray[np.float64]) -> float:
+    """Summed depth (sim units) by which the blocks' outline vertices pass the walls' inner
+    faces, less :data:`WALL_SLACK`. The kinematic pusher can force a block through a wall;
+    a block caught in it cannot be pushed back, so plans that do this are penalised."""
+    total = 0.0
+    for j, n in enumerate(BLOCK_NAMES):
+        V = outline_at(n, poses[j])
+        total += float(np.clip(_WALL_LO - V, 0.0, None).sum() + np.clip(V - _WALL_HI, 0.0, None).sum())
+    return total
 
 
 def target_poses(swapped: bool) -> NDArray[np.float64]:
@@ -116,6 +143,14 @@ class ExpertConfig:
     stage_ang_tol: float = 0.08
     detour_behind: float = 40.0  # the second block counts as behind the slot beyond this (along the insertion axis)
     detour_side: float = 150.0  # lateral offset of the detour waypoint from the rectangle centre
+    wall_weight: float = 20.0  # objective penalty per unit of block depth into a wall
+    success_bonus: float = 100.0  # added to the rate of a rollout that ends in success
+    coverage_weight: float = 500.0  # phase-3 objective credit per unit of summed goal coverage
+    restage_step: float = 30.0  # extra staging distance after each failed insertion
+    escape_wall_dist: float = 25.0  # a stuck block this close to a wall is first drawn off it
+    escape_distance: float = 70.0  # ... this far towards the arena centre (cog, sim units)
+    escape_done: float = 15.0  # the escape ends within this of its point
+    escape_primitives: int = 3  # ... or after this many pushes
 
 
 @dataclass
@@ -157,12 +192,20 @@ class ExpertPolicy:
         self.s_goal = np.zeros(3)
         self.extra_stage = 0.0
         self.last_push: Candidate | None = None
+        #: (block, cog goal (2,), primitives left) while a block is drawn off a wall
+        self.escape: tuple[int, NDArray[np.float64], int] | None = None
 
     # ------------------------------------------------------------------ costs
     def _cost(self, j: int, pose: ArrayLike, target: ArrayLike) -> float:
         name = BLOCK_NAMES[j]
         d = np.linalg.norm(cog_world(name, pose) - cog_world(name, target))
         return float(d + self.cfg.angle_weight * abs(wrap(pose[2] - target[2])))
+
+    @staticmethod
+    def _wall_distance(j: int, poses: NDArray[np.float64]) -> float:
+        """Smallest distance (sim units) of block j's outline vertices to a wall's inner face."""
+        V = outline_at(BLOCK_NAMES[j], poses[j])
+        return float(min((V - _WALL_LO + WALL_SLACK).min(), (_WALL_HI + WALL_SLACK - V).min()))
 
     def _staging(self, s: int, T: NDArray[np.float64]) -> NDArray[np.float64]:
         th = T[s, 2]
@@ -187,10 +230,19 @@ class ExpertPolicy:
         return best
 
     def _objective(self, poses: NDArray[np.float64]) -> float:
+        return self._phase_objective(poses) + self.cfg.wall_weight * wall_excess(poses)
+
+    def _phase_objective(self, poses: NDArray[np.float64]) -> float:
         swapped, f = self.plan  # type: ignore[misc]
         s = 1 - f
         T = target_poses(swapped)
         cf = self._cost(f, poses[f], T[f])
+        if self.escape is not None:
+            # drawing a block off a wall: its cog distance to the escape point (plus, when
+            # the first block is already placed, the penalty for disturbing it)
+            j, goal, _ = self.escape
+            d = float(np.linalg.norm(cog_world(BLOCK_NAMES[j], poses[j]) - goal))
+            return d + (self.cfg.disturb_weight * cf if self.phase > 1 else 0.0)
         if self.phase == 1:
             blocker = sg.Polygon(outline_at(BLOCK_NAMES[s], poses[s])).intersection(GOAL_RECT).area
             return cf + 0.05 * blocker
@@ -198,7 +250,12 @@ class ExpertPolicy:
         if self.phase == 2:
             intr = sg.Polygon(outline_at(BLOCK_NAMES[s], poses[s])).intersection(GOAL_RECT_BUF).area
             return self._cost(s, poses[s], self.s_goal) + w * cf + 0.1 * intr
-        return self._cost(s, poses[s], T[s]) + w * cf
+        J = self._cost(s, poses[s], T[s]) + w * cf
+        if self.cfg.coverage_weight:
+            # inserting: also reward the true goal coverage, so a push that fills the goal
+            # counts even when the pose error is stuck (the blocks' notches jam)
+            J -= self.cfg.coverage_weight * evaluate_poses(poses)["coverage"]
+        return J
 
     def _detour(self, s: int, poses: NDArray[np.float64], st: NDArray[np.float64]) -> NDArray[np.float64]:
         """The staging pose, or a waypoint beside the goal rectangle when the second block
@@ -300,41 +357,6 @@ class ExpertPolicy:
             self.sim.simulate(t)
         return self.sim.block_poses()
 
-    def _evaluate_lengths(self, snap: Snapshot, cand: Candidate, J0: float, extra_steps: float) -> None:
-        """Fill cand.length / cost_after / steps with the push length of the best rate of decrease.
-
-        One rollout along the longest push, branching off at each shorter length
-        to hold (settle) and score."""
-        cfg = self.cfg
-        centre = cand.contact + cand.normal * (R + 0.5)
-        pre = centre - cand.direction * cfg.standoff
-        s = list(snap)
-        s[12:16] = [float(pre[0]), float(pre[1]), 0.0, 0.0]
-        sim = self.sim
-        sim.restore(tuple(s), fresh=True)
-        steps = 0
-        for t in self._line_targets(pre, centre, cfg.push_speed):
-            sim.simulate(t)
-            steps += 1
-        best = None
-        done = 0.0
-        for L in cfg.push_lengths:
-            for t in self._line_targets(centre + cand.direction * done, centre + cand.direction * L, cfg.push_speed):
-                sim.simulate(t)
-                steps += 1
-            done = L
-            end = centre + cand.direction * L
-            branch = sim.save()
-            for _ in range(cfg.settle_steps):
-                sim.simulate(end)
-            c = self._objective(sim.block_poses())
-            n = steps + cfg.settle_steps + extra_steps
-            rate = (J0 - c) / (n + 3.0)
-            if best is None or rate > best[0]:
-                best = (rate, c, n, L)
-            sim.restore(branch)
-        cand.cost_after, cand.steps, cand.length = best[1], best[2], best[3]
-
     def _predicted_gain(self, cand: Candidate, poses: NDArray[np.float64], target: NDArray[np.float64]) -> float:
         """First-order cost change per unit push (negative = improves), frictionless quasi-static model."""
         j = cand.block
@@ -426,12 +448,18 @@ class ExpertPolicy:
         self._update_phase(poses)
         swapped, f = self.plan
         s = 1 - f
+        if self.escape is not None:
+            j, goal, left = self.escape
+            if left <= 0 or np.linalg.norm(cog_world(BLOCK_NAMES[j], poses[j]) - goal) < self.cfg.escape_done:
+                self.escape = None
         J0 = self._objective(poses)
         obstacles = [sg.Polygon(outline_at(n, poses[j])) for j, n in enumerate(BLOCK_NAMES)]
         blocks = [f] if self.phase == 1 else [s]
         if self.relaxed:
             blocks = [f, s]
-        if self.phase == 1:
+        if self.escape is not None:
+            blocks = [self.escape[0]]
+        elif self.phase == 1:
             # the other block may be pushed out of the goal rectangle
             if obstacles[s].intersection(GOAL_RECT.buffer(10.0)).area > 1.0:
                 blocks.append(s)
@@ -440,7 +468,7 @@ class ExpertPolicy:
         cands: list[Candidate] = []
         for j in blocks:
             cs = self._contacts(j, poses, obstacles)
-            if (self.phase > 1 or j == f) and not self.relaxed:
+            if (self.phase > 1 or j == f) and not self.relaxed and self.escape is None:
                 cs = [c for c in cs if self._predicted_gain(c, poses, tgt[j]) < 0.0]
             cands += cs
         best, best_rate, best_targets = None, 1e-3, None
@@ -459,9 +487,20 @@ class ExpertPolicy:
                 self.relaxed = True
                 return self._plan(env)
             self.relaxed = False
+            active = f if self.phase == 1 else s
+            if self.escape is None and self._wall_distance(active, poses) < self.cfg.escape_wall_dist:
+                # stuck against a wall: first draw the block towards the arena centre
+                g = cog_world(BLOCK_NAMES[active], poses[active])
+                to_c = ARENA_CENTRE - g
+                goal = g + to_c / max(float(np.linalg.norm(to_c)), 1e-6) * self.cfg.escape_distance
+                self.escape = (active, goal, self.cfg.escape_primitives)
+                return self._plan(env)
+            if self.escape is not None:
+                self.escape = None
+                return [agent.copy()] * 8
             if self.phase >= 2:
                 # a local minimum next to the placed block: stage further out and retry
-                self.extra_stage = min(self.extra_stage + 30.0, 90.0)
+                self.extra_stage = min(self.extra_stage + self.cfg.restage_step, 3 * self.cfg.restage_step)
                 self.phase = 2
                 self.s_goal = self._detour(s, poses, self._staging(s, target_poses(swapped)))
                 return self._plan(env) if self.stuck % 3 else [agent.copy()] * 8
@@ -469,6 +508,8 @@ class ExpertPolicy:
         self.relaxed = False
         self.primitives += 1
         self.last_push = best
+        if self.escape is not None:
+            self.escape = (self.escape[0], self.escape[1], self.escape[2] - 1)
         if self.debug:
             self.log.append((env.steps, self.phase, round(J0, 1), len(best_targets), round(best_rate, 2), len(cands)))
         return best_targets
@@ -532,8 +573,13 @@ class ExpertPolicy:
         branch = sim.save()
         for _ in range(cfg.settle_steps):
             sim.simulate(end)
-        J = self._objective(sim.block_poses())
+        poses = sim.block_poses()
+        J = self._objective(poses)
         rate = (J0 - J) / (len(targets) + cfg.settle_steps + 3.0)
+        if self.phase >= 2 and evaluate_poses(poses)["success"]:
+            # finishing: any push that ends the episode beats progress on the pose objective,
+            # the shorter the better
+            rate += cfg.success_bonus / (len(targets) + cfg.settle_steps)
         if best is None or rate > best[0]:
             best = (rate, list(targets) + [end] * cfg.settle_steps)
         sim.restore(branch)
