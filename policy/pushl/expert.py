@@ -54,12 +54,15 @@ import shapely
 import shapely.geometry as sg
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.env import PushLEnv, Snapshot, evaluate_poses
+from policy.pushl.env import WALL_RADIUS, WALLS, PushLEnv, Snapshot, evaluate_poses
 from transforms.blocks import BLOCK_NAMES, BLOCKS, PUSHER_RADIUS, outline_at
 
 R = PUSHER_RADIUS
+_WALL_COORDS = [c for seg in WALLS for p in seg for c in p]
+#: The walls' inner faces (sim units): centre lines at 5 and 506, radius 2 -> 7 and 504.
+WALL_FACE_LO, WALL_FACE_HI = min(_WALL_COORDS) + WALL_RADIUS, max(_WALL_COORDS) - WALL_RADIUS
 #: Interior of the walls available to the pusher centre (sim units).
-AGENT_MIN, AGENT_MAX = 7.0 + R + 2.0, 504.0 - R - 2.0
+AGENT_MIN, AGENT_MAX = WALL_FACE_LO + R + 2.0, WALL_FACE_HI - R - 2.0
 
 
 def wrap(a: float) -> float:
@@ -95,7 +98,6 @@ ARENA_CENTRE = np.array([255.5, 255.5])
 #: Block outline vertices may reach this far into the walls' inner faces (sim units)
 #: before the expert's objective penalises it (blocks start pressed to walls on seeds <= 50).
 WALL_SLACK = 1.0
-_WALL_LO, _WALL_HI = 7.0 + WALL_SLACK, 504.0 - WALL_SLACK
 
 
 def wall_excess(poses: NDArray[np.float64]) -> float:
@@ -105,7 +107,8 @@ def wall_excess(poses: NDArray[np.float64]) -> float:
     total = 0.0
     for j, n in enumerate(BLOCK_NAMES):
         V = outline_at(n, poses[j])
-        total += float(np.clip(_WALL_LO - V, 0.0, None).sum() + np.clip(V - _WALL_HI, 0.0, None).sum())
+        lo, hi = WALL_FACE_LO + WALL_SLACK, WALL_FACE_HI - WALL_SLACK
+        total += float(np.clip(lo - V, 0.0, None).sum() + np.clip(V - hi, 0.0, None).sum())
     return total
 
 
@@ -205,7 +208,7 @@ class ExpertPolicy:
     def _wall_distance(j: int, poses: NDArray[np.float64]) -> float:
         """Smallest distance (sim units) of block j's outline vertices to a wall's inner face."""
         V = outline_at(BLOCK_NAMES[j], poses[j])
-        return float(min((V - _WALL_LO + WALL_SLACK).min(), (_WALL_HI + WALL_SLACK - V).min()))
+        return float(min((V - WALL_FACE_LO).min(), (WALL_FACE_HI - V).min()))
 
     def _staging(self, s: int, T: NDArray[np.float64]) -> NDArray[np.float64]:
         th = T[s, 2]
