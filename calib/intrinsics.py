@@ -10,7 +10,6 @@ Also: RealSense factory intrinsics (pyrealsense2 ``rs.intrinsics`` fields as JSO
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -23,6 +22,7 @@ from numpy.typing import NDArray
 
 from calib.boards import Detection
 from s2r.errors import ConfigError, S2RError
+from s2r.json_file import load_json
 
 #: Distortion models: which of (k1, k2, p1, p2, k3) are estimated.
 DIST_MODELS = ("none", "k1", "k1k2", "k1k2p1p2", "full")
@@ -319,10 +319,4 @@ def intrinsics_from_realsense(d: dict[str, Any], source: str = "<realsense>") ->
 def load_realsense_json(path: str | os.PathLike) -> IntrinsicsResult:
     """Read :func:`intrinsics_from_realsense` input from a JSON file."""
     p = Path(path)
-    try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: RealSense intrinsics file does not exist") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{p}: not valid JSON ({exc})") from None
-    return intrinsics_from_realsense(d, str(p))
+    return intrinsics_from_realsense(load_json(p, "RealSense intrinsics file"), str(p))

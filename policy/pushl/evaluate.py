@@ -169,15 +169,10 @@ def load_init_states(path: str | os.PathLike) -> list[NDArray[np.float64]]:
 def load_named_init_states(path: str | os.PathLike) -> list[tuple[str, NDArray[np.float64]]]:
     """``(name, state)`` pairs from a JSON list of states or of ``{"name", "state"}`` entries;
     plain states are named ``"<file>[i]"``."""
-    import json
+    from s2r.json_file import load_json
 
     p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise S2RError(f"--init-states {p}: file not found") from None
-    except json.JSONDecodeError as exc:
-        raise S2RError(f"--init-states {p}: not valid JSON ({exc})") from None
+    data = load_json(p, "--init-states")
     out = []
     if not isinstance(data, list):
         raise S2RError(f"--init-states {p}: expected a JSON list of 8-number lists")

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from s2r.commands._util import add_group, print_json
 from s2r.errors import S2RError
+from s2r.json_file import load_json
 
 
 def register(subparsers: Any) -> None:
@@ -112,12 +112,7 @@ def _replay(args: argparse.Namespace) -> int:
 
     state = _parse_state(args.init_state)
     p = Path(args.actions)
-    try:
-        actions = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise S2RError(f"--actions {p}: file not found") from None
-    except json.JSONDecodeError as exc:
-        raise S2RError(f"--actions {p}: not valid JSON ({exc})") from None
+    actions = load_json(p, "--actions")
     arr = np.asarray(actions, dtype=float) if isinstance(actions, list) else None
     if arr is None or (arr.size and (arr.ndim != 2 or arr.shape[1] != 2)) or not np.all(np.isfinite(arr)):
         raise S2RError(f"--actions {p}: expected a JSON list of [u, v] pairs")
