@@ -106,6 +106,8 @@ def main() -> None:
     ap.add_argument("--save", default=None, help="folder: write closed_loop_<expert|ours>.json there")
     ap.add_argument("extra", nargs="*", help="extra `s2r run` options after --, e.g. -- --no-shadows")
     a = ap.parse_args()
+    if a.workers < 1:
+        ap.error(f"--workers {a.workers}: expected a count >= 1")
     if a.from_json:
         results = [json.loads(Path(p).read_text()) for p in a.from_json]
     else:
@@ -118,6 +120,7 @@ def main() -> None:
                 results.append(r)
                 if a.save:
                     tag = "expert" if name == "expert" else "ours"
+                    Path(a.save).mkdir(parents=True, exist_ok=True)
                     (Path(a.save) / f"closed_loop_{tag}.json").write_text(json.dumps(r, indent=1))
     text = table(results)
     print(text)
