@@ -91,8 +91,8 @@ GOAL_RECT = sg.Polygon(
 
 
 GOAL_RECT_BUF = GOAL_RECT.buffer(4.0, join_style="mitre")
-#: Centre of the walls' interior (sim units).
-ARENA_CENTRE = np.array([255.5, 255.5])
+#: Centre of the walls' interior (sim units): (255.5, 255.5).
+ARENA_CENTRE = np.full(2, 0.5 * (WALL_FACE_LO + WALL_FACE_HI))
 
 
 #: Block outline vertices may reach this far into the walls' inner faces (sim units)
@@ -105,9 +105,9 @@ def wall_excess(poses: NDArray[np.float64]) -> float:
     faces, less :data:`WALL_SLACK`. The kinematic pusher can force a block through a wall;
     a block caught in it cannot be pushed back, so plans that do this are penalised."""
     total = 0.0
+    lo, hi = WALL_FACE_LO + WALL_SLACK, WALL_FACE_HI - WALL_SLACK
     for j, n in enumerate(BLOCK_NAMES):
         V = outline_at(n, poses[j])
-        lo, hi = WALL_FACE_LO + WALL_SLACK, WALL_FACE_HI - WALL_SLACK
         total += float(np.clip(lo - V, 0.0, None).sum() + np.clip(V - hi, 0.0, None).sum())
     return total
 
@@ -232,10 +232,12 @@ class ExpertPolicy:
                     best, best_c = (swapped, f), c
         return best
 
-    def _objective(self, poses: NDArray[np.float64]) -> float:
-        return self._phase_objective(poses) + self.cfg.wall_weight * wall_excess(poses)
+    def _objective(self, poses: NDArray[np.float64], score: dict | None = None) -> float:
+        """Phase objective + wall penalty; ``score``: :func:`evaluate_poses` of ``poses``
+        when the caller already has it."""
+        return self._phase_objective(poses, score) + self.cfg.wall_weight * wall_excess(poses)
 
-    def _phase_objective(self, poses: NDArray[np.float64]) -> float:
+    def _phase_objective(self, poses: NDArray[np.float64], score: dict | None = None) -> float:
         swapped, f = self.plan  # type: ignore[misc]
         s = 1 - f
         T = target_poses(swapped)
@@ -257,7 +259,7 @@ class ExpertPolicy:
         if self.cfg.coverage_weight:
             # inserting: also reward the true goal coverage, so a push that fills the goal
             # counts even when the pose error is stuck (the blocks' notches jam)
-            J -= self.cfg.coverage_weight * evaluate_poses(poses)["coverage"]
+            J -= self.cfg.coverage_weight * (score or evaluate_poses(poses))["coverage"]
         return J
 
     def _detour(self, s: int, poses: NDArray[np.float64], st: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -577,9 +579,10 @@ class ExpertPolicy:
         for _ in range(cfg.settle_steps):
             sim.simulate(end)
         poses = sim.block_poses()
-        J = self._objective(poses)
+        score = evaluate_poses(poses) if self.phase >= 2 else None  # one evaluation for both uses
+        J = self._objective(poses, score)
         rate = (J0 - J) / (len(targets) + cfg.settle_steps + 3.0)
-        if self.phase >= 2 and evaluate_poses(poses)["success"]:
+        if score is not None and score["success"]:
             # finishing: any push that ends the episode beats progress on the pose objective,
             # the shorter the better
             rate += cfg.success_bonus / (len(targets) + cfg.settle_steps)
