@@ -8,7 +8,10 @@ position error <= 0.1 mm, tool-axis error <= 1e-3, joints inside the limits.
   5-DOF residual), cold from q = 0 and from HOME_Q, warm from a neighbour's solution;
 - baseline ``scipy``: ``scipy.optimize.least_squares`` (LM) on the same residual, cold
   from HOME_Q;
-- ours: :func:`s2r.robot.ik.solve_ik`, cold (closed-form seed) and warm (CLIK + LM).
+- baseline ``full LM``: our warm solver with a fresh Jacobian at every step
+  (``IKConfig(chord_shrink=inf)``, the session-2 solver);
+- ours: :func:`s2r.robot.ik.solve_ik`, cold (closed-form seed) and warm (CLIK + LM,
+  chord steps re-using the first Jacobian's factor).
 
 Warm start = the solution of a target 9 mm away (one Push-L step at the seed's push
 speed). Run: ``python benchmarks/ik.py [--n 500] [--json]``.
@@ -30,7 +33,7 @@ from s2r.commands._util import print_json  # noqa: E402
 from s2r.defaults import default_rig  # noqa: E402
 from s2r.errors import S2RError  # noqa: E402
 from s2r.robot.dh import Q_LOWER, Q_UPPER  # noqa: E402
-from s2r.robot.ik import HOME_Q, PusherIK  # noqa: E402
+from s2r.robot.ik import HOME_Q, IKConfig, PusherIK  # noqa: E402
 from s2r.robot.kinematics import get_kinematics  # noqa: E402
 
 AXIS = np.array([0.0, 0.0, -1.0])
@@ -110,6 +113,7 @@ def score(kin, name: str, results: list[tuple[np.ndarray | None, float]], P: np.
 def run(n: int, seed: int) -> list[dict]:
     kin = get_kinematics()
     ours = PusherIK(kin=kin)
+    full_lm = PusherIK(IKConfig(chord_shrink=math.inf), kin=kin)
     P, N = targets(n, seed)
     q_nb = [ours.solve(x).q for x in N]  # neighbour solutions (warm starts), not timed
     # warm up caches / JIT-free paths
@@ -134,6 +138,7 @@ def run(n: int, seed: int) -> list[dict]:
         rows.append(score(kin, "baseline pinv CLIK, cold from HOME_Q", timed(lambda i, x: pinv_clik(kin, x, HOME_Q)[0]), P))
         rows.append(score(kin, "baseline scipy least_squares, cold from HOME_Q", timed(lambda i, x: scipy_ls(kin, x, HOME_Q)[0]), P))
         rows.append(score(kin, "baseline pinv CLIK, warm (9 mm neighbour)", timed(lambda i, x: pinv_clik(kin, x, q_nb[i])[0]), P))
+    rows.append(score(kin, "baseline full LM steps, warm (9 mm neighbour)", timed(lambda i, x: full_lm.solve(x, q_nb[i]).q), P))
     rows.append(score(kin, "ours solve_ik, cold (closed-form seed)", timed(lambda i, x: ours.solve(x).q), P))
     rows.append(score(kin, "ours solve_ik, warm (9 mm neighbour)", timed(lambda i, x: ours.solve(x, q_nb[i]).q), P))
     return rows

@@ -163,3 +163,31 @@ def test_prediction_types_recover_x0_from_their_exact_target(kind):
     x_t = diff.q_sample(x0, t, noise)
     x0_hat = diff.predict_x0(diff.schedule, diff.target(x0, noise, t), x_t, t)
     assert torch.allclose(x0_hat, x0, atol=1e-4)
+
+
+def test_pusher_loss_weight_is_a_weighted_mean_over_entries():
+    from policy.diffusion.gaussian_diffusion import _masked_mean
+
+    x = torch.zeros(1, 2, 3)
+    x[0, :, 2] = 4.0  # squared error 4 on the last entry only
+    w = torch.tensor([1.0, 1.0, 2.0])
+    assert float(_masked_mean(x, None)) == pytest.approx(4.0 / 3.0)
+    assert float(_masked_mean(x, None, w)) == pytest.approx(4.0 * 2.0 / 4.0)
+    known = torch.tensor([True, False]).reshape(1, 2, 1)  # step 0 observed: not scored
+    x[0, 1, 2] = 0.0
+    assert float(_masked_mean(x, ~known, w)) == pytest.approx(0.0)
+    cfg = PolicyConfig(variant="ours", pusher_loss_weight=8.0)
+    ew = DiffusionPolicyModel(cfg).entry_weights
+    assert ew.shape == (30,) and ew[28:].tolist() == [8.0, 8.0] and ew[:28].eq(1.0).all()
+    assert DiffusionPolicyModel(PolicyConfig(variant="dp", pusher_loss_weight=8.0)).entry_weights.eq(1.0).all()
+    model = DiffusionPolicyModel(cfg)
+    assert "entry_weights" not in model.state_dict()  # checkpoints unchanged
+    g = torch.Generator().manual_seed(0)
+    S, A = torch.randn(4, 16, 30, generator=g), torch.randn(4, 16, 2, generator=g)
+    t, noise = torch.tensor([3, 20, 50, 90]), torch.randn(4, 16, 30, generator=g)
+    weighted = model.compute_losses(S, A, t, noise)["mse"]
+    model.entry_weights = torch.ones(30)
+    plain = model.compute_losses(S, A, t, noise)["mse"]
+    assert not torch.allclose(weighted, plain)  # the weights reach L_pred
+    with pytest.raises(ConfigError, match="pusher_loss_weight"):
+        PolicyConfig(pusher_loss_weight=0.0).validate()

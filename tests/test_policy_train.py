@@ -91,6 +91,18 @@ def test_resume_continues_exactly(demo_file, tmp_path):
         assert torch.equal(p, q)
 
 
+def test_resume_may_change_only_the_loss_settings(demo_file, tmp_path):
+    kw = dict(batch_size=8, train_overrides=FAST, progress=False)
+    train(demo_file, "ours", tmp_path / "r", steps=10, policy_overrides=TINY, **kw)
+    tr = train(demo_file, "ours", tmp_path / "r", steps=20, resume=True,
+               policy_overrides={**TINY, "pusher_loss_weight": 4.0}, **kw)
+    assert tr.step == 20 and tr.pcfg.pusher_loss_weight == 4.0
+    assert tr.model.entry_weights[28:].tolist() == [4.0, 4.0]
+    with pytest.raises(ConfigError, match="unet cannot change"):
+        train(demo_file, "ours", tmp_path / "r", steps=30, resume=True,
+              policy_overrides={"unet": UNetConfig(down_dims=(16, 32))}, **kw)
+
+
 def test_resume_refuses_a_different_dataset(trained, tmp_path):
     other = write_demos(tmp_path / "other.hdf5", seed=1)
     with pytest.raises(ConfigError, match="different dataset"):

@@ -73,12 +73,29 @@ def test_warm_start_path_is_continuous(solver: PusherIK) -> None:
     methods = set()
     for p in path[1:]:
         r = solve_ik_world(p, T, q)
-        assert r.position_error_m < 1e-6
+        assert r.position_error_m < IKConfig().pos_tol_m  # 0.01 mm
         assert np.max(np.abs(r.q - q)) < 0.1
         assert abs(r.q[5] - q[5]) < 1e-9  # yaw joint untouched by the 5-DOF task
         methods.add(r.method)
         q = r.q
     assert methods == {"clik"}
+
+
+def test_chord_steps_match_full_lm_steps(solver: PusherIK) -> None:
+    """Chord steps (the last Jacobian's factor re-used) land on the same joints as a fresh
+    Jacobian every step, from 9 mm and from 10 cm away."""
+    full = PusherIK(IKConfig(chord_shrink=1e12))  # every step refreshes the Jacobian
+    P = _push_targets_base(40, seed=11)
+    rng = np.random.default_rng(2)
+    for dist in (0.009, 0.10):
+        for p in P:
+            d = rng.normal(size=2)
+            q0 = solver.solve(p + np.r_[dist * d / np.linalg.norm(d), 0.0]).q
+            a, b = solver.solve(p, q0), full.solve(p, q0)
+            assert a.method == b.method == "clik"
+            assert a.position_error_m < 1e-5 and a.axis_error < 1e-5
+            assert np.max(np.abs(a.q - b.q)) < 1e-4  # same solution branch, within tolerance
+            assert a.iterations <= 6
 
 
 def test_warm_start_keeps_unwrapped_angles(solver: PusherIK) -> None:
@@ -141,7 +158,7 @@ def test_tilted_tool_axis() -> None:
     np.testing.assert_allclose(T[:3, 3], p, atol=1e-7)
     np.testing.assert_allclose(T[:3, 2], axis, atol=1e-7)
     r2 = s.solve(p + [0.01, -0.01, 0.0], r.q)
-    assert r2.method == "clik" and r2.position_error_m < 1e-6
+    assert r2.method == "clik" and r2.position_error_m < 1e-5
 
 
 def test_solve_ik_module_function_and_timing() -> None:

@@ -118,6 +118,10 @@ class PolicyConfig:
         obs_global_cond: also feed the flattened observed states to the U-Net through
             FiLM (besides inpainting for the state variants; the only conditioning of dp).
         beta: loss = beta * L_pred + (1 - beta) * L_inv (ours only).
+        pusher_loss_weight: weight of the two pusher entries in L_pred (ours, ours-no-inv;
+            the other 28 keypoint entries weigh 1, a weighted mean). 1 = the paper's plain
+            mean, where the pusher is 1/15 of the loss although the executed actions come
+            from it. A training-only setting: a resumed run may change it.
     """
 
     variant: str = "ours"
@@ -129,6 +133,7 @@ class PolicyConfig:
     pusher_index: int = 28
     obs_global_cond: bool = True
     beta: float = 0.5
+    pusher_loss_weight: float = 1.0
     unet: UNetConfig = field(default_factory=UNetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     inverse: InverseDynamicsConfig = field(default_factory=InverseDynamicsConfig)
@@ -153,6 +158,8 @@ class PolicyConfig:
             )
         if self.variant == "dp" and not self.obs_global_cond:
             raise ConfigError("variant dp needs obs_global_cond = True (its only conditioning)")
+        if not self.pusher_loss_weight > 0:
+            raise ConfigError(f"pusher_loss_weight = {self.pusher_loss_weight}: must be > 0")
         if self.inverse.T_h > self.T_s:
             raise ConfigError(f"T_h = {self.inverse.T_h} must not exceed T_s = {self.T_s}")
 

@@ -38,12 +38,13 @@ def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> t
     return 0.5 * (math.log(2 * math.pi) + logvar + (x - mean) ** 2 * torch.exp(-logvar))
 
 
-def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-    """Mean over all but the batch axis, only where ``mask`` (broadcastable) is True."""
-    if mask is None:
-        return x.flatten(1).mean(dim=1)
-    m = mask.to(x.dtype).expand_as(x)
-    return (x * m).flatten(1).sum(dim=1) / m.flatten(1).sum(dim=1).clamp_min(1.0)
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean over all but the batch axis, only where ``mask`` (broadcastable) is True;
+    ``weights`` (C,) weigh the last axis (a weighted mean: the weights' scale cancels)."""
+    m = torch.ones_like(x) if mask is None else mask.to(x.dtype).expand_as(x)
+    if weights is not None:
+        m = m * weights.to(x.dtype)
+    return (x * m).flatten(1).sum(dim=1) / m.flatten(1).sum(dim=1).clamp_min(1e-12)
 
 
 class GaussianDiffusion:
@@ -129,6 +130,7 @@ class GaussianDiffusion:
         t: torch.Tensor,
         noise: torch.Tensor,
         known_mask: torch.Tensor | None = None,
+        entry_weights: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Per-sample losses (B,): ``loss`` (hybrid), ``mse`` (of the ``prediction_type``
         target: eps by default) and ``vb`` (bits per entry).
@@ -139,6 +141,8 @@ class GaussianDiffusion:
             t: training timesteps (B,).
             noise: N(0, I) like ``x0``.
             known_mask: (B or 1, T, C or 1) True where x0 is observed (inpainted, not scored).
+            entry_weights: (C,) weights of the entries in ``mse`` (a weighted mean over
+                entries and steps); None = all equal. ``vb`` stays unweighted.
         """
         x_t = self.q_sample(x0, t, noise)
         if known_mask is not None:
@@ -146,7 +150,7 @@ class GaussianDiffusion:
         score_mask = None if known_mask is None else ~known_mask
         out = model_fn(x_t, t)
         eps, v = self.split(out, x0.shape[-1])
-        mse = _masked_mean((eps - self.target(x0, noise, t)) ** 2, score_mask)
+        mse = _masked_mean((eps - self.target(x0, noise, t)) ** 2, score_mask, entry_weights)
         terms = {"mse": mse}
         if v is not None:
             # the variational term trains only the variance: same output, eps frozen

@@ -39,6 +39,17 @@ class DiffusionPolicyModel(nn.Module):
         self.inverse = (
             InverseDynamicsMLP(cfg.state_dim, cfg.action_dim, cfg.inverse) if cfg.variant == "ours" else None
         )
+        self.register_buffer("entry_weights", self._entry_weights(cfg), persistent=False)
+
+    @staticmethod
+    def _entry_weights(cfg: PolicyConfig) -> torch.Tensor:
+        """Weights of the diffused entries in L_pred: ``pusher_loss_weight`` on the two
+        pusher entries of a state, 1 elsewhere (dp diffuses actions: all 1)."""
+        if not cfg.uses_states:
+            return torch.ones(cfg.action_dim)
+        w = torch.ones(cfg.state_dim)
+        w[cfg.pusher_index : cfg.pusher_index + 2] = float(cfg.pusher_loss_weight)
+        return w
 
     # ---- helpers ---------------------------------------------------------------------
     def _cond(self, obs: torch.Tensor) -> torch.Tensor | None:
@@ -70,7 +81,7 @@ class DiffusionPolicyModel(nn.Module):
         x0 = states if cfg.uses_states else actions
         cond = self._cond(obs)
         terms = self.diffusion.training_losses(
-            lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0])
+            lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0]), self.entry_weights
         )
         if self.inverse is not None:
             terms["inv"] = self.inverse.sequence_loss(states, actions, valid)

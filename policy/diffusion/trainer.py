@@ -242,6 +242,10 @@ def make_periodic_evaluator(cfg: TrainConfig) -> Evaluator | None:
     return _eval
 
 
+#: Policy settings that only shape the loss: a resumed run may change them.
+RESUMABLE_POLICY_KEYS: tuple[str, ...] = ("pusher_loss_weight",)
+
+
 def train(
     data: str | Path,
     variant: str,
@@ -259,7 +263,8 @@ def train(
     """Train (or resume) one variant on a demonstration file; returns the finished trainer.
 
     ``out_dir/last.pt`` holds the full state; with ``resume`` it is loaded (its configs win,
-    except ``steps`` / ``batch_size`` given here) and the dataset fingerprint must match.
+    except ``steps`` / ``batch_size`` and the training-only policy settings
+    :data:`RESUMABLE_POLICY_KEYS` given here) and the dataset fingerprint must match.
     """
     out_dir = Path(out_dir)
     demos = load_demonstrations(data)
@@ -272,6 +277,18 @@ def train(
         if pcfg.variant != variant:
             raise ConfigError(f"{last}: trained variant {pcfg.variant!r}, --variant says {variant!r}")
         tcfg = train_config_from_dict(ckpt["train_config"])
+        over = dict(policy_overrides or {})
+        fixed = sorted(
+            k for k, v in over.items()
+            if k not in RESUMABLE_POLICY_KEYS and to_dict(replace(pcfg, **{k: v}))[k] != to_dict(pcfg)[k]
+        )
+        if fixed:
+            raise ConfigError(
+                f"{last}: --resume keeps the network of the checkpoint; {', '.join(fixed)} cannot change "
+                f"(only {', '.join(RESUMABLE_POLICY_KEYS)} can)"
+            )
+        pcfg = replace(pcfg, **over)
+        pcfg.validate()
     else:
         if not resume and last.is_file():
             raise ConfigError(f"{last} exists: pass --resume to continue it, or choose another --out folder")

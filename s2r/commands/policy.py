@@ -28,6 +28,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per periodic check (default 4)")
     p.add_argument("--down-dims", default=None, help="U-Net channels (default 64,128) (new runs only)")
     p.add_argument("--seed", type=int, default=None, help="training RNG seed (default 0)")
+    p.add_argument("--pusher-loss-weight", type=float, default=None,
+                   help="weight of the 2 pusher entries in L_pred (state variants; default 1 = plain mean); "
+                        "may change on --resume")
     p.add_argument("--minutes", type=float, default=None,
                    help="stop this run after M minutes of wall time (last.pt written; --resume continues)")
     p.set_defaults(func=_train)
@@ -69,6 +72,8 @@ def _train(args: argparse.Namespace) -> int:
         except ValueError:
             raise S2RError(f"--down-dims {args.down_dims!r}: expected comma-separated integers") from None
         p_over["unet"] = UNetConfig(down_dims=dims)
+    if args.pusher_loss_weight is not None:
+        p_over["pusher_loss_weight"] = args.pusher_loss_weight
     tr = train(args.data, args.variant, args.out, steps=args.steps, batch_size=args.batch, resume=args.resume,
                policy_overrides=p_over, train_overrides=t_over, max_minutes=args.minutes)
     print(f"trained {args.variant}: {tr.step} steps, {tr.train_seconds / 60:.1f} min; checkpoint {tr.out_dir / 'last.pt'}",

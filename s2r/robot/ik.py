@@ -7,7 +7,9 @@ at its current (or reference) value. The numeric part solves the square 5 x 5 pr
 in q1..q5.
 
 - Warm start (``q_init`` given): CLIK with Levenberg-Marquardt damped least squares on
-  the Pinocchio frame Jacobian (2-4 iterations), joint limits clamped every step.
+  the Pinocchio frame Jacobian (2-4 iterations), joint limits clamped every step; later
+  steps re-use the first step's factor while they converge fast (chord steps: forward
+  kinematics only, no new Jacobian or factorisation).
 - Cold start (``q_init`` None), or when the warm start fails: the closed-form UR IK
   (:mod:`s2r.robot.analytic`) gives up to 8 branches; each is unwrapped to the
   reference joints, filtered (limits, elbow above ``min_elbow_z_m``), the nearest to
@@ -44,8 +46,10 @@ class IKConfig:
     #: Tool z axis target in ``base`` (unit vector); default straight down.
     tool_axis: tuple[float, float, float] = (0.0, 0.0, -1.0)
     #: Convergence: pusher tip position error (m) and tool-axis error (|z - z*|, ~rad).
-    pos_tol_m: float = 1e-6
-    axis_tol: float = 1e-6
+    #: 0.01 mm: a third of the UR5e's +-0.03 mm repeatability; 1e-6 m costs ~0.5 more
+    #: iterations per warm solve for no physical gain.
+    pos_tol_m: float = 1e-5
+    axis_tol: float = 1e-5
     #: Accept a solution only below these (m, rad); else the target counts as failed.
     max_pos_error_m: float = 1e-4
     max_axis_error: float = 1e-3
@@ -55,6 +59,9 @@ class IKConfig:
     damping_gain: float = 1e-3
     #: Weight of the tool-axis residual relative to position (m per unit axis error).
     axis_weight: float = 0.2
+    #: Chord steps re-use the last Jacobian while each step divides the residual by at
+    #: least this; a slower step triggers a fresh Jacobian (a full LM step).
+    chord_shrink: float = 8.0
     #: Largest joint change per CLIK iteration (rad).
     max_step_rad: float = 0.5
     #: Warm start: refuse a CLIK result that moved any joint more than this (rad) -> analytic.
@@ -122,6 +129,7 @@ class PusherIK:
         if not math.isfinite(n) or n < 1e-9:
             raise S2RError(f"IKConfig.tool_axis must be a non-zero vector, got {c.tool_axis}")
         self.axis = z / n
+        self._axis_t = tuple(self.axis.tolist())
         self.weights = np.asarray(c.branch_weights, dtype=float)
         self._lo_list, self._hi_list = self.lower.tolist(), self.upper.tolist()
         self._w_list = self.weights.tolist()
@@ -139,26 +147,35 @@ class PusherIK:
     ) -> tuple[NDArray[np.float64], int, float, float, NDArray[np.float64]]:
         """Damped least squares (Levenberg-Marquardt) on q1..q5, from ``q0``.
 
-        Returns (q, iterations, position error m, axis error, T_base_pusher at q). The
-        5 x 5 normal equations are solved by a hand-written Cholesky on Python floats:
-        at this size it is faster than numpy's per-call overhead.
+        Returns (q, iterations, position error m, axis error, T_base_pusher at q).
+
+        The 5 x 5 normal equations are solved by a hand-written Cholesky on Python floats
+        (at this size faster than numpy's per-call overhead). Chord steps: the factor of
+        the last Jacobian is re-used while each step shrinks the residual at least
+        ``chord_shrink`` times (the usual warm start: a few mm between consecutive
+        targets); otherwise the Jacobian is recomputed (a full LM step).
         """
         c = self.config
-        cfj, LWA = self._pin.computeFrameJacobian, self._LWA
+        pin, LWA = self._pin, self._LWA
+        cfj, fk, upd = pin.computeFrameJacobian, pin.forwardKinematics, pin.updateFramePlacement
         model, data, fid = self.kin.model, self.kin.data, self.kin.pusher_id
         q = q0.copy()
         tx, ty, tz = target.tolist()
-        ax, ay, az = self.axis.tolist()
+        ax, ay, az = self._axis_t
         w = c.axis_weight
         lo, hi = self._lo_list, self._hi_list
         tol_p2, tol_z2 = c.pos_tol_m**2, (c.axis_tol * w) ** 2
         dmin, dgain, maxstep = c.damping_min, c.damping_gain, c.max_step_rad
+        shrink2 = c.chord_shrink**2
         sqrt = math.sqrt
         it = 0
+        cols: list | None = None  # task Jacobian columns of the current factor
+        L: list = []
+        last_e2 = math.inf
+        J = cfj(model, data, q, fid, LWA)
+        M = data.oMf[fid]
         while True:
-            J = cfj(model, data, q, fid, LWA)
-            H = data.oMf[fid].homogeneous
-            (_, _, z0, px), (_, _, z1, py), (_, _, z2, pz), _ = H.tolist()
+            (_, _, z0, px), (_, _, z1, py), (_, _, z2, pz), _ = M.homogeneous.tolist()
             e0, e1, e2 = tx - px, ty - py, tz - pz
             e3, e4, e5 = (ax - z0) * w, (ay - z1) * w, (az - z2) * w
             ep2 = e0 * e0 + e1 * e1 + e2 * e2
@@ -166,28 +183,33 @@ class PusherIK:
             if (ep2 < tol_p2 and ez2 < tol_z2) or it == c.max_iter:
                 break
             it += 1
-            J0, J1, J2, W0, W1, W2 = J.tolist()
-            # task Jacobian columns (joints 1..5): [v; w * d z / dq], d z / dt = omega x z
-            wz0, wz1, wz2 = z0 * w, z1 * w, z2 * w
-            cols = [
-                (J0[j], J1[j], J2[j], wz2 * W1[j] - wz1 * W2[j], wz0 * W2[j] - wz2 * W0[j], wz1 * W0[j] - wz0 * W1[j])
-                for j in range(5)
-            ]
-            lam = dmin + dgain * (ep2 + ez2)
+            e2sum = ep2 + ez2
+            if cols is None or e2sum * shrink2 > last_e2:
+                if J is None:
+                    J = cfj(model, data, q, fid, LWA)
+                J0, J1, J2, W0, W1, W2 = J.tolist()
+                # task Jacobian columns (joints 1..5): [v; w * d z / dq], d z / dt = omega x z
+                wz0, wz1, wz2 = z0 * w, z1 * w, z2 * w
+                cols = [
+                    (J0[j], J1[j], J2[j], wz2 * W1[j] - wz1 * W2[j], wz0 * W2[j] - wz2 * W0[j], wz1 * W0[j] - wz0 * W1[j])
+                    for j in range(5)
+                ]
+                lam = dmin + dgain * e2sum
+                # Cholesky of A = Jt^T Jt + lam I (5 x 5)
+                L = [[0.0] * 5 for _ in range(5)]
+                for i in range(5):
+                    ci, Li = cols[i], L[i]
+                    for j in range(i + 1):
+                        cj, Lj = cols[j], L[j]
+                        s = ci[0] * cj[0] + ci[1] * cj[1] + ci[2] * cj[2] + ci[3] * cj[3] + ci[4] * cj[4] + ci[5] * cj[5]
+                        for k in range(j):
+                            s -= Li[k] * Lj[k]
+                        if i == j:
+                            Li[i] = sqrt(s + lam)
+                        else:
+                            Li[j] = s / Lj[j]
+            last_e2 = e2sum
             g = [a0 * e0 + a1 * e1 + a2 * e2 + a3 * e3 + a4 * e4 + a5 * e5 for a0, a1, a2, a3, a4, a5 in cols]
-            # Cholesky of A = Jt^T Jt + lam I (5 x 5), then two triangular solves
-            L = [[0.0] * 5 for _ in range(5)]
-            for i in range(5):
-                ci, Li = cols[i], L[i]
-                for j in range(i + 1):
-                    cj, Lj = cols[j], L[j]
-                    s = ci[0] * cj[0] + ci[1] * cj[1] + ci[2] * cj[2] + ci[3] * cj[3] + ci[4] * cj[4] + ci[5] * cj[5]
-                    for k in range(j):
-                        s -= Li[k] * Lj[k]
-                    if i == j:
-                        Li[i] = sqrt(s + lam)
-                    else:
-                        Li[j] = s / Lj[j]
             y = [0.0] * 5
             for i in range(5):
                 s, Li = g[i], L[i]
@@ -207,7 +229,10 @@ class PusherIK:
                 v = qs[j] + f * dq[j]
                 qs[j] = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
             q = np.array(qs)
-        return q, it, sqrt(ep2), sqrt(ez2) / w, H.copy()
+            fk(model, data, q)  # pose only; the Jacobian is computed when a step needs it
+            upd(model, data, fid)
+            J = None
+        return q, it, sqrt(ep2), sqrt(ez2) / w, M.homogeneous
 
     # -- analytic (cold) ---------------------------------------------------------------
     def _analytic(self, target: NDArray[np.float64], q_ref: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, int, str]:
