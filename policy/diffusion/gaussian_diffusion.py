@@ -41,6 +41,8 @@ def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> t
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None, weights: torch.Tensor | None = None) -> torch.Tensor:
     """Mean over all but the batch axis, only where ``mask`` (broadcastable) is True;
     ``weights`` (C,) weigh the last axis (a weighted mean: the weights' scale cancels)."""
+    if mask is None and weights is None:
+        return x.flatten(1).mean(dim=1)
     m = torch.ones_like(x) if mask is None else mask.to(x.dtype).expand_as(x)
     if weights is not None:
         m = m * weights.to(x.dtype)

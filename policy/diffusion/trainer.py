@@ -278,10 +278,8 @@ def train(
             raise ConfigError(f"{last}: trained variant {pcfg.variant!r}, --variant says {variant!r}")
         tcfg = train_config_from_dict(ckpt["train_config"])
         over = dict(policy_overrides or {})
-        fixed = sorted(
-            k for k, v in over.items()
-            if k not in RESUMABLE_POLICY_KEYS and to_dict(replace(pcfg, **{k: v}))[k] != to_dict(pcfg)[k]
-        )
+        saved, asked = to_dict(pcfg), to_dict(replace(pcfg, **over))
+        fixed = sorted(k for k in over if k not in RESUMABLE_POLICY_KEYS and asked[k] != saved[k])
         if fixed:
             raise ConfigError(
                 f"{last}: --resume keeps the network of the checkpoint; {', '.join(fixed)} cannot change "
