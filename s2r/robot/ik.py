@@ -129,7 +129,6 @@ class PusherIK:
         if not math.isfinite(n) or n < 1e-9:
             raise S2RError(f"IKConfig.tool_axis must be a non-zero vector, got {c.tool_axis}")
         self.axis = z / n
-        self._axis_t = tuple(self.axis.tolist())
         self.weights = np.asarray(c.branch_weights, dtype=float)
         self._lo_list, self._hi_list = self.lower.tolist(), self.upper.tolist()
         self._w_list = self.weights.tolist()
@@ -161,7 +160,7 @@ class PusherIK:
         model, data, fid = self.kin.model, self.kin.data, self.kin.pusher_id
         q = q0.copy()
         tx, ty, tz = target.tolist()
-        ax, ay, az = self._axis_t
+        ax, ay, az = self.axis.tolist()
         w = c.axis_weight
         lo, hi = self._lo_list, self._hi_list
         tol_p2, tol_z2 = c.pos_tol_m**2, (c.axis_tol * w) ** 2
