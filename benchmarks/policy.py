@@ -37,6 +37,7 @@ def _row(name: str, ckpt: Path, readout: str | None, seeds: list[int], max_steps
         "success_rate": res["success_rate"],
         "mean_score": res["mean_score"],
         "mean_steps_success": res["mean_steps_success"],
+        "block_left_arena": res["episodes_block_left_arena"],
         "inference_ms_median": res["inference_ms_median"],
         "inference_ms_p95": res["inference_ms_p95"],
         "train_steps": int(data.get("step", 0)),
@@ -108,9 +109,11 @@ def main(argv: list[str] | None = None) -> int:
         "(the seed's protocol, `policy.pushl.evaluate`). Paper (Chen et al., ICRA 2025, Push-L): ours 0.793, DP 0.474.",
         "Inference: ms per planning call (one call every T_a = 4 control steps), batch 1, 1 torch thread, "
         f"traced U-Net; CPU `{platform.processor() or platform.machine()}`, shared with other jobs.",
+        "Block left arena: episodes in which the pusher squeezed a block through a wall (the kinematic pusher "
+        "is not stopped by the walls; such a block is out of play for the rest of the episode).",
         "",
-        "| policy | success | mean score | steps (successes) | inference ms median / p95 | train steps x batch | train min | params (M) | sampler | demos |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| policy | success | mean score | steps (successes) | block left arena | inference ms median / p95 | train steps x batch | train min | params (M) | sampler | demos |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     from policy.diffusion.checkpoint import load_checkpoint
 
@@ -119,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         r["demos"] = f"{ds.get('episodes', '?')} ({ds.get('samples', '?')} steps)"
         st = f"{r['mean_steps_success']:.0f}" if r["mean_steps_success"] else "-"
         lines.append(
-            f"| {r['name']} | {r['success_rate']:.3f} | {r['mean_score']:.3f} | {st} | "
+            f"| {r['name']} | {r['success_rate']:.3f} | {r['mean_score']:.3f} | {st} | {r.get('block_left_arena', '-')} | "
             f"{r['inference_ms_median']:.1f} / {r['inference_ms_p95']:.1f} | {r['train_steps']} x {r['batch']} | "
             f"{r['train_min']:.0f} | {r['params_M']:.2f} | {r['sampler']} | {r['demos']} |"
         )

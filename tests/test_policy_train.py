@@ -11,7 +11,7 @@ import torch
 
 from policy.diffusion.checkpoint import export_checkpoint, load_checkpoint
 from policy.diffusion.config import DiffusionConfig, InverseDynamicsConfig, PolicyConfig, TrainConfig, UNetConfig
-from policy.diffusion.dataset import WindowSampler, load_demonstrations
+from policy.diffusion.dataset import WindowSampler, load_demonstrations, turn_about_goal_centre
 from policy.diffusion.runtime import load_policy_from_checkpoint
 from policy.diffusion.trainer import Trainer, train
 from s2r.errors import ConfigError
@@ -61,6 +61,70 @@ def test_windows_pad_and_flag_episode_edges(demo_file):
     S, A, V = w.get(torch.tensor([0]))
     assert S.shape == (1, 16, 30) and A.shape == (1, 16, 2)
     assert not V[0, 0] and V[0, 1:].all() and torch.equal(S[0, 0], S[0, 1])
+
+
+def test_turned_demonstration_is_a_push_l_trajectory():
+    """Turning a state, its keypoints and the actions by pi about the goal centre gives what
+    the simulation does from the turned state (exactly, away from the walls)."""
+    from policy.pushl.env import PushLEnv
+    from policy.pushl.evaluate import run_episode
+    from transforms.blocks import goal_rectangle_centre
+
+    RECT_CENTRE = goal_rectangle_centre()
+
+    class Line:
+        def reset(self):
+            pass
+
+        def act(self, obs, env):  # push along +u through the blocks, far from the walls
+            return np.array([obs[28] + 12.0, obs[29]])
+
+    s0 = np.array([250.0, 230.0, 0.3, 250.0, 320.0, 0.3, 140.0, 250.0])
+    r = run_episode(Line(), PushLEnv(), init_state=s0, max_steps=25)
+    assert np.linalg.norm(r.states[-1, :2] - s0[:2]) > 20.0  # the push moved L0
+    t0 = s0.copy()
+    for j in (0, 3, 6):
+        t0[j : j + 2] = 2 * RECT_CENTRE - s0[j : j + 2]
+    t0[[2, 5]] += np.pi
+    env = PushLEnv()
+    obs, _ = env.reset(state=t0)
+    turned_obs, turned_act = turn_about_goal_centre(r.observations), turn_about_goal_centre(r.actions)
+    err = [np.abs(obs - turned_obs[0]).max()]
+    for i, a in enumerate(turned_act):
+        obs, *_ = env.step(a)
+        err.append(np.abs(obs - turned_obs[i + 1]).max())
+    assert max(err) < 1e-6
+
+
+def test_rot180_turns_only_windows_inside_the_arena(tmp_path):
+    d = load_demonstrations(write_demos(tmp_path / "d.hdf5", episodes=2, T=30, seed=3))
+    # move the second episode next to the u = 5 wall: its turned copy would cross u = 506
+    e0 = int(d.episode_ends[0])
+    d.states[e0:, 0::2] -= 200.0
+    d.actions[e0:, 0] -= 200.0
+    plain = WindowSampler(d, T_p=16, T_s=2, T_a=4)
+    aug = WindowSampler(d, T_p=16, T_s=2, T_a=4, augment="rot180")
+    which = torch.arange(len(aug))
+    S0, A0, _ = plain.get(which)
+    S1, A1, _ = aug.get(which, torch.ones(len(aug), dtype=torch.bool))
+    turned = aug.turnable
+    assert 0 < turned.sum() < len(aug)
+    assert torch.allclose(S1[turned], torch.as_tensor(turn_about_goal_centre(S0[turned].numpy())))
+    assert torch.allclose(A1[turned], torch.as_tensor(turn_about_goal_centre(A0[turned].numpy())))
+    assert torch.equal(S1[~turned], S0[~turned])
+    assert float(S1[turned].min()) >= 5.0 and float(S1[turned].max()) <= 506.0
+    # a window is turnable exactly when its turned copy stays within the walls
+    ok = [bool(((turn_about_goal_centre(S0[i].numpy()) >= 5) & (turn_about_goal_centre(S0[i].numpy()) <= 506)).all()
+               and ((turn_about_goal_centre(A0[i].numpy()) >= 5) & (turn_about_goal_centre(A0[i].numpy()) <= 506)).all())
+          for i in range(len(aug))]
+    assert turned.tolist() == ok
+    # the normalisers cover the turned windows, so training targets stay in [-1, 1]
+    from policy.diffusion.normalizer import Normalizer
+
+    ns = Normalizer.fit(aug.normalizer_data()[0])
+    assert float(ns.normalize(S1).abs().max()) <= 1.0 + 1e-5
+    with pytest.raises(ConfigError, match="augment = 'flip'"):
+        WindowSampler(d, T_p=16, T_s=2, T_a=4, augment="flip")
 
 
 def test_checkpoint_contents_and_identical_outputs(trained):
@@ -147,3 +211,14 @@ def test_tiny_overfit_loss_drops(demo_file):
     assert last["mse"] < first["mse"] / 4, (first, last)
     first, last = run("ours", 100)
     assert last["inv"] < first["inv"] / 10, (first, last)
+
+
+def test_augmented_run_records_its_setting(demo_file, tmp_path):
+    tr = train(demo_file, "dp", tmp_path, steps=3, batch_size=8, policy_overrides=TINY,
+               train_overrides={**FAST, "augment": "rot180"}, evaluator=None, progress=False)
+    ck = load_checkpoint(tmp_path / "last.pt")
+    assert ck["train_config"]["augment"] == "rot180" and tr.windows.augment == "rot180"
+    # the state normaliser was fitted on the demonstrations and their turned windows
+    lo = tr.state_norm.offset - 1.0 / tr.state_norm.scale
+    turned_min = float(turn_about_goal_centre(load_demonstrations(demo_file).states).min())
+    assert float(lo.min()) <= turned_min + 1e-3

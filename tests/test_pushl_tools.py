@@ -13,6 +13,7 @@ from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import (
     Policy,
     evaluate_policy,
+    left_arena,
     load_init_states,
     load_policy,
     parse_seed_range,
@@ -56,6 +57,25 @@ def test_evaluate_keys() -> None:
     assert res["mean_score"] == pytest.approx(0.5)
     assert res["mean_steps"] == pytest.approx(1.5)
     assert len(res["per_episode"]) == 2
+    assert res["episodes_block_left_arena"] == 0
+
+
+def test_block_squeezed_through_a_wall_is_flagged() -> None:
+    class Down:
+        def reset(self) -> None:
+            pass
+
+        def act(self, obs, env):  # drive the pusher through the bottom wall (v = 5)
+            return np.array([obs[28], -200.0])
+
+    s0 = [200.0, 60.0, 0.0, 380.0, 380.0, 0.0, 230.0, 130.0]
+    res = evaluate_policy(Down(), init_states=[s0], max_steps=40)
+    ep = res["per_episode"][0]
+    assert ep["block_left_arena"] and res["episodes_block_left_arena"] == 1
+    # it happened in the simulation, not only in the flag: L0's cog ends below the wall
+    r = run_episode(Down(), PushLEnv(), init_state=s0, max_steps=40)
+    assert r.observations[-1, 13] < 5.0 and r.observations[-1, 27] > 5.0
+    assert not left_arena(r.observations[0]) and left_arena(r.observations[-1])
 
 
 def test_load_policy_errors(tmp_path) -> None:

@@ -44,3 +44,18 @@ def test_keypoints_follow_the_pose():
     assert np.allclose(kp[0], [100, -10])
     assert np.allclose(kp[-1], [100 - 30, 50 + 7.5])  # the cog (7.5, 30)
     assert np.allclose(blocks.keypoints_m("L1")[:, :2], blocks.KEYPOINTS["L1"] * 0.001)
+
+
+def test_turning_by_pi_about_the_goal_centre_swaps_the_goal_areas():
+    c = blocks.goal_rectangle_centre()
+    nominal = unary_union([Polygon(blocks.outline_at(n, blocks.BLOCKS[n].goal)) for n in blocks.BLOCK_NAMES])
+    turned = []
+    for n in blocks.BLOCK_NAMES:
+        u, v, th = blocks.BLOCKS[n].goal
+        turned.append(Polygon(blocks.outline_at(n, (2 * c[0] - u, 2 * c[1] - v, th + math.pi))))
+    # the turned goals tile the same rectangle, each block now on the other one's goal area
+    # (up to the seed's rounded goals, which miss a perfect tiling by 0.36 units)
+    assert unary_union(turned).symmetric_difference(nominal).area < 0.01 * nominal.area
+    l1_goal = Polygon(blocks.outline_at("L1", blocks.BLOCKS["L1"].goal))
+    assert turned[0].intersection(l1_goal).area > 0.9 * blocks.BLOCKS["L1"].area
+    np.testing.assert_allclose(c, nominal.minimum_rotated_rectangle.centroid.coords[0], atol=1e-9)

@@ -155,6 +155,19 @@ def goal_rectangle() -> NDArray[np.float64]:
     return pts
 
 
+def goal_rectangle_centre() -> NDArray[np.float64]:
+    """Centre (u, v) of the goal rectangle (the two goals' union), sim units.
+
+    Turning the whole scene by pi about this point maps the nominal tiling onto the swapped
+    one (the blocks exchange goal areas); both count as success.
+    """
+    import shapely.geometry as sg
+    import shapely.ops
+
+    polys = [sg.Polygon(outline_at(n, BLOCKS[n].goal)) for n in BLOCK_NAMES]
+    return np.asarray(shapely.ops.unary_union(polys).minimum_rotated_rectangle.centroid.coords[0])
+
+
 def block_vertices_m(name: str, scale: float = 0.001) -> NDArray[np.float64]:
     """Outline (6, 2) in metres in the block frame ``block:<name>`` (``scale`` m per sim unit)."""
     return BLOCKS[name].outline * scale

@@ -190,6 +190,9 @@ class TrainConfig:
         log_every: log line every this many steps.
         seed: RNG seed (data order, timesteps, noise).
         num_threads: torch threads during training.
+        augment: ``"none"`` or ``"rot180"`` (training windows turned by pi about the goal
+            rectangle's centre with probability 1/2, where the turned copy stays inside the
+            arena; see :class:`policy.diffusion.dataset.WindowSampler`).
     """
 
     steps: int = 20000
@@ -208,6 +211,7 @@ class TrainConfig:
     log_every: int = 50
     seed: int = 0
     num_threads: int = 1
+    augment: str = "none"
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

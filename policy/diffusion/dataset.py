@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from s2r.errors import ConfigError
+from transforms.blocks import goal_rectangle_centre
 
 
 @dataclass
@@ -107,12 +108,45 @@ def load_demonstrations(path: str | Path) -> Demonstrations:
     )
 
 
-class WindowSampler:
-    """Random training windows (normalisation is applied by the caller)."""
+#: Centre of the goal rectangle (sim units), the fixed point of the ``rot180`` augmentation.
+_GOAL_CENTRE = goal_rectangle_centre()
 
-    def __init__(self, demos: Demonstrations, T_p: int, T_s: int, T_a: int) -> None:
+#: Training-window augmentations (``TrainConfig.augment``).
+AUGMENTATIONS = ("none", "rot180")
+
+
+def turn_about_goal_centre(points: np.ndarray) -> np.ndarray:
+    """Turn (u, v) pairs by pi about the goal rectangle's centre: ``p' = 2 c - p``.
+
+    ``points`` (..., 2 k) holds k flattened (u, v) pairs in sim units (a Push-L state, its
+    keypoints, or actions). Turning the whole scene by pi about the rectangle centre maps
+    the nominal tiling onto the swapped one (:func:`policy.pushl.expert.target_poses`), and
+    both count as success, so a turned demonstration solves the turned initial state (the
+    walls are not symmetric about that point: see :class:`WindowSampler`). Block
+    identities and keypoint order are unchanged (keypoint k of a block at pose (t, theta)
+    goes to keypoint k at (2 c - t, theta + pi)).
+    """
+    p = np.asarray(points)
+    c = np.tile(np.asarray(_GOAL_CENTRE, dtype=p.dtype), p.shape[-1] // 2)
+    return 2 * c - p
+
+
+class WindowSampler:
+    """Random training windows (normalisation is applied by the caller).
+
+    ``augment="rot180"``: each window whose turned copy (:func:`turn_about_goal_centre`)
+    stays inside the arena (every point of its T_p steps, states and actions, within
+    ``arena``) is drawn turned with probability 1/2. Windows near a wall are never turned:
+    their turned copy would put blocks where the walls are.
+    """
+
+    def __init__(self, demos: Demonstrations, T_p: int, T_s: int, T_a: int, augment: str = "none",
+                 arena: tuple[float, float] = (5.0, 506.0)) -> None:
+        if augment not in AUGMENTATIONS:
+            raise ConfigError(f"augment = {augment!r}: expected one of {', '.join(AUGMENTATIONS)}")
         self.demos = demos
         self.T_p = T_p
+        self.augment = augment
         starts, lo, hi = [], [], []
         for s0, e0 in zip(demos.episode_starts, demos.episode_ends):
             L = int(e0 - s0)
@@ -125,18 +159,48 @@ class WindowSampler:
         self.hi = np.concatenate(hi)
         self.states = torch.as_tensor(demos.states)
         self.actions = torch.as_tensor(demos.actions)
+        self.turnable = np.zeros(len(self.starts), dtype=bool)
+        if augment == "rot180":
+            ts, ta = turn_about_goal_centre(demos.states), turn_about_goal_centre(demos.actions)
+            inside = np.all((ts >= arena[0]) & (ts <= arena[1]), axis=1) & np.all((ta >= arena[0]) & (ta <= arena[1]), axis=1)
+            bad = np.concatenate([[0], np.cumsum(~inside)])  # bad[i] = outside steps before i
+            first = np.clip(self.starts, self.lo, self.hi)
+            last = np.clip(self.starts + T_p - 1, self.lo, self.hi)
+            self.turnable = (bad[last + 1] - bad[first]) == 0
+            self.turned_states = torch.as_tensor(ts)
+            self.turned_actions = torch.as_tensor(ta)
 
     def __len__(self) -> int:
         return int(len(self.starts))
 
-    def get(self, which: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Windows ``which`` (B,) -> states (B, T_p, S), actions (B, T_p, A), valid (B, T_p)."""
+    def normalizer_data(self) -> tuple[np.ndarray, np.ndarray]:
+        """States and actions the normalisers must cover: the demonstrations, plus the turned
+        steps of turnable windows when augmenting."""
+        if self.augment == "none" or not self.turnable.any():
+            return self.demos.states, self.demos.actions
+        w = np.flatnonzero(self.turnable)
+        idx = np.unique(np.clip(self.starts[w][:, None] + np.arange(self.T_p)[None], self.lo[w][:, None], self.hi[w][:, None]))
+        return (np.concatenate([self.demos.states, self.turned_states.numpy()[idx]]),
+                np.concatenate([self.demos.actions, self.turned_actions.numpy()[idx]]))
+
+    def get(self, which: torch.Tensor, turn: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Windows ``which`` (B,) -> states (B, T_p, S), actions (B, T_p, A), valid (B, T_p).
+
+        ``turn`` (B,) bool: draw those windows turned (only where they are turnable)."""
         w = which.numpy()
         idx = self.starts[w][:, None] + np.arange(self.T_p)[None]
         lo, hi = self.lo[w][:, None], self.hi[w][:, None]
         valid = (idx >= lo) & (idx <= hi)
         idx = torch.as_tensor(np.clip(idx, lo, hi))
-        return self.states[idx], self.actions[idx], torch.as_tensor(valid)
+        S, A = self.states[idx], self.actions[idx]
+        if turn is not None and self.augment != "none":
+            t = (turn & torch.as_tensor(self.turnable[w]))[:, None, None]
+            S = torch.where(t, self.turned_states[idx], S)
+            A = torch.where(t, self.turned_actions[idx], A)
+        return S, A, torch.as_tensor(valid)
 
     def sample(self, batch: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.get(torch.randint(len(self), (batch,), generator=generator))
+        which = torch.randint(len(self), (batch,), generator=generator)
+        if self.augment == "none":
+            return self.get(which)
+        return self.get(which, torch.rand(batch, generator=generator) < 0.5)

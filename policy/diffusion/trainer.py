@@ -72,10 +72,11 @@ class Trainer:
         self.ema = EMA(self.model, train_cfg.ema_max_decay)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
         self.tsampler = make_timestep_sampler(policy_cfg.diffusion.timestep_sampler, self.model.diffusion.num_timesteps)
-        self.windows = WindowSampler(demos, policy_cfg.T_p, policy_cfg.T_s, policy_cfg.T_a)
+        self.windows = WindowSampler(demos, policy_cfg.T_p, policy_cfg.T_s, policy_cfg.T_a, train_cfg.augment)
         self.gen = torch.Generator().manual_seed(train_cfg.seed)
         if normalizers is None:
-            normalizers = (Normalizer.fit(demos.states), Normalizer.fit(demos.actions))
+            norm_states, norm_actions = self.windows.normalizer_data()
+            normalizers = (Normalizer.fit(norm_states), Normalizer.fit(norm_actions))
         self.state_norm, self.action_norm = normalizers
         self.step = 0
         self.train_seconds = 0.0

@@ -20,7 +20,7 @@ from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.env import STATE_DIM, PushLEnv
+from policy.pushl.env import STATE_DIM, WALLS, PushLEnv
 from s2r.errors import S2RError
 
 #: The seed's test seeds.
@@ -84,6 +84,14 @@ class EpisodeResult:
     actions: NDArray[np.float64] = field(repr=False)
     rewards: NDArray[np.float64] = field(repr=False)
 
+    @property
+    def block_left_arena(self) -> bool:
+        """True if a block's centre of gravity crossed a wall's centre line at any step.
+
+        The kinematic pusher is not stopped by the walls, so a block pressed against a wall
+        can be squeezed through it (seed physics); such a block cannot come back."""
+        return bool(left_arena(self.observations).any())
+
     def summary(self) -> dict[str, Any]:
         return {
             "seed": self.seed,
@@ -92,7 +100,21 @@ class EpisodeResult:
             "steps": self.steps,
             "max_reward": self.max_reward,
             "final_coverage": self.final_coverage,
+            "block_left_arena": self.block_left_arena,
         }
+
+
+def left_arena(observations: ArrayLike) -> NDArray[np.bool_]:
+    """Per observation (..., 30): does a block's centre of gravity (its keypoint 6) lie
+    outside the walls' centre lines (u or v outside [5, 506], sim units)?"""
+    from transforms.blocks import NUM_KEYPOINTS
+
+    obs = np.asarray(observations, dtype=float)
+    lo = min(min(a[0], a[1], b[0], b[1]) for a, b in WALLS)
+    hi = max(max(a[0], a[1], b[0], b[1]) for a, b in WALLS)
+    k = 2 * (NUM_KEYPOINTS - 1)
+    cogs = np.stack([obs[..., k : k + 2], obs[..., 2 * NUM_KEYPOINTS + k : 2 * NUM_KEYPOINTS + k + 2]], axis=-2)
+    return ((cogs < lo) | (cogs > hi)).any(axis=(-1, -2))
 
 
 def run_episode(
@@ -201,8 +223,9 @@ def evaluate_policy(
     """Evaluate ``policy`` on seeds (default :data:`TEST_SEEDS`) or on explicit initial states.
 
     Returns ``success_rate``, ``mean_score`` (mean of per-episode max reward),
-    ``mean_steps`` (all episodes), ``mean_steps_success``, ``episodes`` (count)
-    and ``per_episode`` (list of :meth:`EpisodeResult.summary`).
+    ``mean_steps`` (all episodes), ``mean_steps_success``, ``episodes`` (count),
+    ``episodes_block_left_arena`` (episodes in which a block was squeezed through a wall:
+    see :attr:`EpisodeResult.block_left_arena`) and ``per_episode`` (list of :meth:`EpisodeResult.summary`).
     """
     env = PushLEnv()
     jobs: list[tuple[int | None, Any]]
@@ -231,5 +254,6 @@ def evaluate_policy(
         "mean_score": float(np.mean([r.max_reward for r in results])) if results else 0.0,
         "mean_steps": float(np.mean([r.steps for r in results])) if results else 0.0,
         "mean_steps_success": float(np.mean([r.steps for r in succ])) if succ else None,
+        "episodes_block_left_arena": sum(r.block_left_arena for r in results),
         "per_episode": [r.summary() for r in results],
     }

@@ -55,7 +55,7 @@ import shapely.geometry as sg
 from numpy.typing import ArrayLike, NDArray
 
 from policy.pushl.env import WALL_RADIUS, WALLS, PushLEnv, Snapshot, evaluate_poses
-from transforms.blocks import BLOCK_NAMES, BLOCKS, PUSHER_RADIUS, outline_at
+from transforms.blocks import BLOCK_NAMES, BLOCKS, PUSHER_RADIUS, goal_rectangle_centre, outline_at
 
 R = PUSHER_RADIUS
 _WALL_COORDS = [c for seg in WALLS for p in seg for c in p]
@@ -77,14 +77,7 @@ def cog_world(name: str, pose: ArrayLike) -> NDArray[np.float64]:
     return np.array([u + c * g[0] - s * g[1], v + s * g[0] + c * g[1]])
 
 
-def _rect_centre() -> NDArray[np.float64]:
-    import shapely.ops
-
-    polys = [sg.Polygon(outline_at(n, BLOCKS[n].goal)) for n in BLOCK_NAMES]
-    return np.asarray(shapely.ops.unary_union(polys).minimum_rotated_rectangle.centroid.coords[0])
-
-
-RECT_CENTRE = _rect_centre()
+RECT_CENTRE = goal_rectangle_centre()
 GOAL_RECT = sg.Polygon(
     np.vstack([outline_at(n, BLOCKS[n].goal) for n in BLOCK_NAMES])
 ).convex_hull

@@ -31,6 +31,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--pusher-loss-weight", type=float, default=None,
                    help="weight of the 2 pusher entries in L_pred (state variants; default 1 = plain mean); "
                         "may change on --resume")
+    p.add_argument("--augment", choices=["none", "rot180"], default=None,
+                   help="rot180: also train on windows turned by pi about the goal rectangle's centre "
+                        "(the swapped tiling; windows near a wall are left as they are) (new runs only; default none)")
     p.add_argument("--minutes", type=float, default=None,
                    help="stop this run after M minutes of wall time (last.pt written; --resume continues)")
     p.set_defaults(func=_train)
@@ -60,7 +63,8 @@ def _train(args: argparse.Namespace) -> int:
 
     t_over: dict[str, Any] = {}
     for key, attr in (("lr", "lr"), ("num_threads", "threads"), ("checkpoint_every", "checkpoint_every"),
-                      ("eval_every", "eval_every"), ("eval_episodes", "eval_episodes"), ("seed", "seed")):
+                      ("eval_every", "eval_every"), ("eval_episodes", "eval_episodes"), ("seed", "seed"),
+                      ("augment", "augment")):
         if getattr(args, attr) is not None:
             t_over[key] = getattr(args, attr)
     p_over: dict[str, Any] = {}
