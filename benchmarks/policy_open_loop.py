@@ -142,16 +142,18 @@ def main(argv: list[str] | None = None) -> int:
         demos = load_demonstrations(args.demos)
         if args.every < 1:
             raise S2RError(f"--every must be >= 1, got {args.every}")
-        for c in args.checkpoints:
-            if not Path(c).is_file():
-                raise S2RError(f"checkpoint {c}: no such file")
+        from policy.diffusion.checkpoint import load_checkpoint
+        from policy.diffusion.config import policy_config_from_dict
+
+        cfgs = [policy_config_from_dict(load_checkpoint(c)["policy_config"]) for c in args.checkpoints]
+        for c, cfg in zip(args.checkpoints, cfgs):
+            if (cfg.T_s, cfg.T_a) != (cfgs[0].T_s, cfgs[0].T_a):
+                raise S2RError(f"checkpoint {c}: T_s = {cfg.T_s}, T_a = {cfg.T_a}; the first checkpoint has "
+                               f"{cfgs[0].T_s}, {cfgs[0].T_a} (one run compares plans of one shape)")
     except S2RError as exc:
         print(f"policy_open_loop: error: {exc}", file=sys.stderr)
         return 2
-    from policy.diffusion.checkpoint import load_checkpoint
-    from policy.diffusion.config import policy_config_from_dict
-
-    cfg0 = policy_config_from_dict(load_checkpoint(args.checkpoints[0])["policy_config"])
+    cfg0 = cfgs[0]
     obs, idx, _ = _windows(demos.states, demos.episode_ends, cfg0.T_s, cfg0.T_a, args.every, args.episodes)
     starts = np.concatenate([[0], demos.episode_ends[:-1]])
     starts_of = starts[np.searchsorted(demos.episode_ends, idx, side="right")]

@@ -35,3 +35,12 @@ def test_train_eval_export_cli(tmp_path, capsys):
 def test_eval_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
     assert main(["policy", "eval", "--checkpoint", str(tmp_path / "nope.pt")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_eval_non_checkpoint_file_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "notes.pt"
+    bad.write_text("not a checkpoint\n")
+    assert main(["policy", "eval", "--checkpoint", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"policy checkpoint {bad}: cannot be read as a torch checkpoint" in err
+    assert len(err.strip().splitlines()) == 1  # one line, no torch traceback text

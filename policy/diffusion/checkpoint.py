@@ -50,7 +50,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
-        raise ConfigError(f"policy checkpoint {path}: cannot be read as a torch checkpoint ({exc})") from exc
+        raise ConfigError(
+            f"policy checkpoint {path}: cannot be read as a torch checkpoint ({type(exc).__name__}); expected "
+            "a .pt file written by `s2r policy train` or `s2r policy export`"
+        ) from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ConfigError(f"policy checkpoint {path}: not an s2r policy checkpoint (format {FORMAT!r} expected)")
     if int(data.get("version", -1)) > VERSION:
