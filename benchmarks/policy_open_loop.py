@@ -38,17 +38,17 @@ import numpy as np  # noqa: E402
 
 
 def _windows(states: np.ndarray, ends: np.ndarray, T_s: int, T_a: int, every: int, episodes: int | None):
-    """(obs windows (W, T_s, S), index of t in the concatenated arrays (W,), episode end (W,))."""
+    """(obs windows (W, T_s, S), index of t in the concatenated arrays (W,), its episode's first index (W,))."""
     starts = np.concatenate([[0], ends[:-1]])
     n_ep = len(ends) if episodes is None else min(episodes, len(ends))
-    obs, idx, end = [], [], []
+    obs, idx, first = [], [], []
     for s0, e0 in zip(starts[:n_ep], ends[:n_ep]):
         for t in range(int(s0), int(e0) - T_a + 1, every):
             hist = [max(t - k, int(s0)) for k in range(T_s - 1, -1, -1)]
             obs.append(states[hist])
             idx.append(t)
-            end.append(int(e0))
-    return np.asarray(obs, dtype=np.float32), np.asarray(idx), np.asarray(end)
+            first.append(int(s0))
+    return np.asarray(obs, dtype=np.float32), np.asarray(idx), np.asarray(first)
 
 
 def _summary(err: np.ndarray) -> dict[str, Any]:
@@ -89,10 +89,9 @@ def evaluate_checkpoint(path: str, states: np.ndarray, actions: np.ndarray, obs:
     t0 = time.perf_counter()
     with torch.inference_mode():
         for b in range(0, len(obs), batch):
-            o = torch.as_tensor(obs[b : b + batch])
-            acts.append(model.plan_actions(o, sn, an, gen, readout=readout, **sample_kw).numpy())
-            if cfg.uses_states:
-                out = model.plan(sn.normalize(o), gen, **sample_kw)
+            out = model.plan(sn.normalize(torch.as_tensor(obs[b : b + batch])), gen, **sample_kw)
+            acts.append(model.readout_actions(out, sn, an, readout).numpy())
+            if cfg.uses_states:  # the same samples' predicted pusher and keypoints
                 st = sn.unnormalize(out["states"]).numpy()
                 first = cfg.T_s - 1
                 pushers.append(st[:, first + 1 : first + 1 + cfg.T_a, cfg.pusher_index : cfg.pusher_index + 2])
@@ -154,9 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"policy_open_loop: error: {exc}", file=sys.stderr)
         return 2
     cfg0 = cfgs[0]
-    obs, idx, _ = _windows(demos.states, demos.episode_ends, cfg0.T_s, cfg0.T_a, args.every, args.episodes)
-    starts = np.concatenate([[0], demos.episode_ends[:-1]])
-    starts_of = starts[np.searchsorted(demos.episode_ends, idx, side="right")]
+    obs, idx, starts_of = _windows(demos.states, demos.episode_ends, cfg0.T_s, cfg0.T_a, args.every, args.episodes)
     sample_kw = {"sampler": args.sampler, "num_steps": args.num_steps, "temperature": args.temperature}
     result: dict[str, Any] = {
         "demos": str(args.demos),

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from policy.pushl.env import ARENA_HI, ARENA_LO
 from s2r.errors import ConfigError
 from transforms.blocks import goal_rectangle_centre
 
@@ -136,12 +137,12 @@ class WindowSampler:
 
     ``augment="rot180"``: each window whose turned copy (:func:`turn_about_goal_centre`)
     stays inside the arena (every point of its T_p steps, states and actions, within
-    ``arena``) is drawn turned with probability 1/2. Windows near a wall are never turned:
+    ``arena``, default the walls' centre lines, sim units) is drawn turned with probability 1/2. Windows near a wall are never turned:
     their turned copy would put blocks where the walls are.
     """
 
     def __init__(self, demos: Demonstrations, T_p: int, T_s: int, T_a: int, augment: str = "none",
-                 arena: tuple[float, float] = (5.0, 506.0)) -> None:
+                 arena: tuple[float, float] = (ARENA_LO, ARENA_HI)) -> None:
         if augment not in AUGMENTATIONS:
             raise ConfigError(f"augment = {augment!r}: expected one of {', '.join(AUGMENTATIONS)}")
         self.demos = demos

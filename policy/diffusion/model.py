@@ -155,12 +155,24 @@ class DiffusionPolicyModel(nn.Module):
         ours-no-inv read-out, also usable on an ``ours`` model) or ``"action"`` (dp);
         None = the variant's own.
         """
+        readout = self._checked_readout(readout)
+        out = self.plan(state_norm.normalize(obs_raw), generator, **kw)
+        return self.readout_actions(out, state_norm, action_norm, readout)
+
+    def _checked_readout(self, readout: str | None) -> str:
         readout = readout or self.default_readout
         if readout == "inverse" and self.inverse is None or readout == "pusher" and not self.cfg.uses_states:
             from s2r.errors import ConfigError
 
             raise ConfigError(f"read-out {readout!r} is not available for variant {self.cfg.variant}")
-        out = self.plan(state_norm.normalize(obs_raw), generator, **kw)
+        return readout
+
+    def readout_actions(
+        self, out: dict[str, torch.Tensor], state_norm: Normalizer, action_norm: Normalizer, readout: str | None = None
+    ) -> torch.Tensor:
+        """The T_a raw actions (B, T_a, A), sim units, of a :meth:`plan` output (see
+        :meth:`plan_actions` for ``readout``)."""
+        readout = self._checked_readout(readout)
         if readout == "pusher":
             # predicted pusher positions, back to sim units (state normaliser, pusher entries)
             sub = Normalizer(

@@ -58,6 +58,9 @@ WALLS: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = (
     ((5.0, 506.0), (506.0, 506.0)),
 )
 WALL_RADIUS = 2.0
+#: The walls' centre lines (sim units): the arena is [ARENA_LO, ARENA_HI]^2.
+ARENA_LO = min(c for seg in WALLS for p in seg for c in p)
+ARENA_HI = max(c for seg in WALLS for p in seg for c in p)
 
 #: Length of the state vector and of the observation.
 STATE_DIM = 8

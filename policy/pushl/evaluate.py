@@ -20,7 +20,7 @@ from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.env import STATE_DIM, WALLS, PushLEnv
+from policy.pushl.env import ARENA_HI, ARENA_LO, STATE_DIM, PushLEnv
 from s2r.errors import S2RError
 
 #: The seed's test seeds.
@@ -110,11 +110,9 @@ def left_arena(observations: ArrayLike) -> NDArray[np.bool_]:
     from transforms.blocks import NUM_KEYPOINTS
 
     obs = np.asarray(observations, dtype=float)
-    lo = min(min(a[0], a[1], b[0], b[1]) for a, b in WALLS)
-    hi = max(max(a[0], a[1], b[0], b[1]) for a, b in WALLS)
     k = 2 * (NUM_KEYPOINTS - 1)
     cogs = np.stack([obs[..., k : k + 2], obs[..., 2 * NUM_KEYPOINTS + k : 2 * NUM_KEYPOINTS + k + 2]], axis=-2)
-    return ((cogs < lo) | (cogs > hi)).any(axis=(-1, -2))
+    return ((cogs < ARENA_LO) | (cogs > ARENA_HI)).any(axis=(-1, -2))
 
 
 def run_episode(

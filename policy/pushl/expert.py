@@ -54,13 +54,12 @@ import shapely
 import shapely.geometry as sg
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.env import WALL_RADIUS, WALLS, PushLEnv, Snapshot, evaluate_poses
+from policy.pushl.env import ARENA_HI, ARENA_LO, WALL_RADIUS, PushLEnv, Snapshot, evaluate_poses
 from transforms.blocks import BLOCK_NAMES, BLOCKS, PUSHER_RADIUS, goal_rectangle_centre, outline_at
 
 R = PUSHER_RADIUS
-_WALL_COORDS = [c for seg in WALLS for p in seg for c in p]
 #: The walls' inner faces (sim units): centre lines at 5 and 506, radius 2 -> 7 and 504.
-WALL_FACE_LO, WALL_FACE_HI = min(_WALL_COORDS) + WALL_RADIUS, max(_WALL_COORDS) - WALL_RADIUS
+WALL_FACE_LO, WALL_FACE_HI = ARENA_LO + WALL_RADIUS, ARENA_HI - WALL_RADIUS
 #: Interior of the walls available to the pusher centre (sim units).
 AGENT_MIN, AGENT_MAX = WALL_FACE_LO + R + 2.0, WALL_FACE_HI - R - 2.0
 
