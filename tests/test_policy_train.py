@@ -167,6 +167,20 @@ def test_resume_may_change_only_the_loss_settings(demo_file, tmp_path):
               policy_overrides={"unet": UNetConfig(down_dims=(16, 32))}, **kw)
 
 
+def test_resume_applies_bookkeeping_and_refuses_optimisation_changes(demo_file, tmp_path):
+    kw = dict(batch_size=8, progress=False, policy_overrides=TINY)
+    train(demo_file, "dp", tmp_path / "r", steps=10, train_overrides=FAST, **kw)
+    tr = train(demo_file, "dp", tmp_path / "r", steps=15, resume=True,
+               train_overrides={**FAST, "checkpoint_every": 5, "log_every": 1}, **kw)
+    assert tr.step == 15 and tr.tcfg.checkpoint_every == 5 and tr.tcfg.log_every == 1
+    with pytest.raises(ConfigError, match=r"lr = 0\.001 \(asked 0\.01\), seed = 0 \(asked 3\) cannot change"):
+        train(demo_file, "dp", tmp_path / "r", steps=20, resume=True,
+              train_overrides={**FAST, "lr": 0.01, "seed": 3}, **kw)
+    with pytest.raises(ConfigError, match="augment = 'none' \\(asked 'rot180'\\)"):
+        train(demo_file, "dp", tmp_path / "r", steps=20, resume=True, train_overrides={"augment": "rot180"}, **kw)
+    assert load_checkpoint(tmp_path / "r" / "last.pt")["step"] == 15  # the refused runs wrote nothing
+
+
 def test_resume_refuses_a_different_dataset(trained, tmp_path):
     other = write_demos(tmp_path / "other.hdf5", seed=1)
     with pytest.raises(ConfigError, match="different dataset"):

@@ -245,6 +245,11 @@ def make_periodic_evaluator(cfg: TrainConfig) -> Evaluator | None:
 
 #: Policy settings that only shape the loss: a resumed run may change them.
 RESUMABLE_POLICY_KEYS: tuple[str, ...] = ("pusher_loss_weight",)
+#: Training settings a ``--resume`` may change (bookkeeping only; ``steps`` and
+#: ``batch_size`` are arguments of their own). Others must match the checkpoint.
+RESUMABLE_TRAIN_KEYS: tuple[str, ...] = (
+    "num_threads", "checkpoint_every", "snapshot_every", "eval_every", "eval_episodes", "log_every",
+)
 
 
 def train(
@@ -264,8 +269,10 @@ def train(
     """Train (or resume) one variant on a demonstration file; returns the finished trainer.
 
     ``out_dir/last.pt`` holds the full state; with ``resume`` it is loaded (its configs win,
-    except ``steps`` / ``batch_size`` and the training-only policy settings
-    :data:`RESUMABLE_POLICY_KEYS` given here) and the dataset fingerprint must match.
+    except ``steps`` / ``batch_size``, the training-only policy settings
+    :data:`RESUMABLE_POLICY_KEYS` and the bookkeeping settings :data:`RESUMABLE_TRAIN_KEYS`
+    given here; any other setting given with a different value is refused) and the dataset
+    fingerprint must match.
     """
     out_dir = Path(out_dir)
     demos = load_demonstrations(data)
@@ -288,6 +295,16 @@ def train(
             )
         pcfg = replace(pcfg, **over)
         pcfg.validate()
+        t_over = dict(train_overrides or {})
+        t_saved = to_dict(tcfg)
+        t_fixed = sorted(k for k in t_over if k not in RESUMABLE_TRAIN_KEYS and t_over[k] != t_saved.get(k))
+        if t_fixed:
+            raise ConfigError(
+                f"{last}: --resume continues the checkpoint's optimisation; "
+                + ", ".join(f"{k} = {t_saved.get(k)!r} (asked {t_over[k]!r})" for k in t_fixed)
+                + f" cannot change (only {', '.join(RESUMABLE_TRAIN_KEYS)}, steps and batch size can)"
+            )
+        tcfg = replace(tcfg, **t_over)
     else:
         if not resume and last.is_file():
             raise ConfigError(f"{last} exists: pass --resume to continue it, or choose another --out folder")
