@@ -73,15 +73,15 @@ def reference_rows(states: np.ndarray, actions: np.ndarray, idx: np.ndarray, sta
     }
 
 
-def evaluate_checkpoint(path: str, states: np.ndarray, actions: np.ndarray, obs: np.ndarray, idx: np.ndarray,
-                        readout: str | None, sample_kw: dict[str, Any], batch: int = 256, seed: int = 0) -> dict[str, Any]:
-    """Plan from every window of ``obs``; errors against the demonstration (sim units)."""
+def evaluate_checkpoint(path: str, data: dict[str, Any], states: np.ndarray, actions: np.ndarray, obs: np.ndarray,
+                        idx: np.ndarray, readout: str | None, sample_kw: dict[str, Any], batch: int = 256,
+                        seed: int = 0) -> dict[str, Any]:
+    """Plan from every window of ``obs`` with the loaded checkpoint ``data`` (read from
+    ``path``); errors against the demonstration (sim units)."""
     import torch
 
-    from policy.diffusion.checkpoint import load_checkpoint
     from policy.diffusion.runtime import model_from_checkpoint
 
-    data = load_checkpoint(path)
     model, sn, an = model_from_checkpoint(data)
     cfg = model.cfg
     gen = torch.Generator().manual_seed(seed)
@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         from policy.diffusion.checkpoint import load_checkpoint
         from policy.diffusion.config import policy_config_from_dict
 
-        cfgs = [policy_config_from_dict(load_checkpoint(c)["policy_config"]) for c in args.checkpoints]
+        loaded = [load_checkpoint(c) for c in args.checkpoints]
+        cfgs = [policy_config_from_dict(d["policy_config"]) for d in loaded]
         for c, cfg in zip(args.checkpoints, cfgs):
             if (cfg.T_s, cfg.T_a) != (cfgs[0].T_s, cfgs[0].T_a):
                 raise S2RError(f"checkpoint {c}: T_s = {cfg.T_s}, T_a = {cfg.T_a}; the first checkpoint has "
@@ -162,8 +163,8 @@ def main(argv: list[str] | None = None) -> int:
         "references": reference_rows(demos.states, demos.actions, idx, starts_of, cfg0.T_a, cfg0.pusher_index),
         "policies": [],
     }
-    for c in args.checkpoints:
-        row = evaluate_checkpoint(c, demos.states, demos.actions, obs, idx, args.readout, sample_kw)
+    for c, data in zip(args.checkpoints, loaded):
+        row = evaluate_checkpoint(c, data, demos.states, demos.actions, obs, idx, args.readout, sample_kw)
         result["policies"].append(row)
         if not args.json:
             print(f"  {c}: done in {row['plan_s']:.1f} s", file=sys.stderr)

@@ -174,13 +174,19 @@ class WindowSampler:
     def __len__(self) -> int:
         return int(len(self.starts))
 
+    def _step_indices(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Windows ``w`` (B,) -> their steps' indices (B, T_p) into the concatenated arrays
+        (outside the episode: its first / last step) and the in-episode flags (B, T_p)."""
+        idx = self.starts[w][:, None] + np.arange(self.T_p)[None]
+        lo, hi = self.lo[w][:, None], self.hi[w][:, None]
+        return np.clip(idx, lo, hi), (idx >= lo) & (idx <= hi)
+
     def normalizer_data(self) -> tuple[np.ndarray, np.ndarray]:
         """States and actions the normalisers must cover: the demonstrations, plus the turned
         steps of turnable windows when augmenting."""
         if self.augment == "none" or not self.turnable.any():
             return self.demos.states, self.demos.actions
-        w = np.flatnonzero(self.turnable)
-        idx = np.unique(np.clip(self.starts[w][:, None] + np.arange(self.T_p)[None], self.lo[w][:, None], self.hi[w][:, None]))
+        idx = np.unique(self._step_indices(np.flatnonzero(self.turnable))[0])
         return (np.concatenate([self.demos.states, self.turned_states.numpy()[idx]]),
                 np.concatenate([self.demos.actions, self.turned_actions.numpy()[idx]]))
 
@@ -189,10 +195,8 @@ class WindowSampler:
 
         ``turn`` (B,) bool: draw those windows turned (only where they are turnable)."""
         w = which.numpy()
-        idx = self.starts[w][:, None] + np.arange(self.T_p)[None]
-        lo, hi = self.lo[w][:, None], self.hi[w][:, None]
-        valid = (idx >= lo) & (idx <= hi)
-        idx = torch.as_tensor(np.clip(idx, lo, hi))
+        idx_np, valid = self._step_indices(w)
+        idx = torch.as_tensor(idx_np)
         S, A = self.states[idx], self.actions[idx]
         if turn is not None and self.augment != "none":
             t = (turn & torch.as_tensor(self.turnable[w]))[:, None, None]
