@@ -27,7 +27,13 @@ def test_train_eval_export_cli(tmp_path, capsys):
     assert res["episodes"] == 1 and res["per_episode"][0]["seed"] == 100000 and res["mean_steps"] == 6
     for key in ("success_rate", "mean_score", "inference_ms_median"):
         assert key in res
-    assert res["plan_calls"] == 2  # 6 steps, a plan every T_a = 4
+    assert res["plan_calls"] == 2 and res["action_steps"] == 4  # 6 steps, a plan every T_a = 4
+    assert main(["policy", "eval", "--checkpoint", str(out / "last.pt"), "--episodes", "1", "--max-steps", "6",
+                 "--action-steps", "3", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["plan_calls"] == 2 and res["action_steps"] == 3
+    assert main(["policy", "eval", "--checkpoint", str(out / "last.pt"), "--episodes", "1", "--action-steps", "15"]) == 2
+    assert "action steps 15: T_p = 16 too short" in capsys.readouterr().err
     assert main(["policy", "export", "--checkpoint", str(out / "last.pt"), "--out", str(tmp_path / "slim.pt")]) == 0
     assert (tmp_path / "slim.pt").stat().st_size < (out / "last.pt").stat().st_size
 

@@ -146,6 +146,21 @@ def test_policy_protocol_replans_every_T_a_steps(norms):
     assert np.allclose(pol.act(np.full(30, 100.0)), eager.act(np.full(30, 100.0)), atol=1e-5)
 
 
+def test_action_steps_override_sets_the_replanning_interval(norms):
+    torch.manual_seed(0)
+    pol = DiffusionPolicy(DiffusionPolicyModel(tiny_cfg("ours")), *norms, num_steps=2, action_steps=2)
+    pol.reset()
+    for _ in range(9):
+        pol.act(np.full(30, 200.0), None)
+    assert pol.cfg.T_a == 2 and len(pol.latencies_ms) == 5  # steps 0, 2, 4, 6, 8
+    # T_p = 16, T_s = 2, T_f = 2: the inverse model reaches index 15 for 13 actions, not 14
+    assert DiffusionPolicy(DiffusionPolicyModel(tiny_cfg("ours")), *norms, action_steps=13).cfg.T_a == 13
+    with pytest.raises(ConfigError, match="action steps 14: T_p = 16 too short"):
+        DiffusionPolicy(DiffusionPolicyModel(tiny_cfg("ours")), *norms, action_steps=14)
+    with pytest.raises(ConfigError, match="action steps 0"):
+        DiffusionPolicy(DiffusionPolicyModel(tiny_cfg("dp")), *norms, action_steps=0)
+
+
 def test_config_validation_names_the_problem():
     with pytest.raises(ConfigError, match="T_p"):
         DiffusionPolicyModel(tiny_cfg("ours", T_p=6))

@@ -7,6 +7,7 @@ units. Inference runs the EMA weights.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from collections import deque
@@ -20,6 +21,7 @@ from policy.diffusion.checkpoint import load_checkpoint
 from policy.diffusion.config import PolicyConfig, policy_config_from_dict
 from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
+from s2r.errors import ConfigError
 
 
 class DiffusionPolicy:
@@ -34,6 +36,9 @@ class DiffusionPolicy:
         trace: run a TorchScript-traced, frozen copy of the U-Net (same numbers, ~2-3x less
             Python overhead at batch 1 on CPU).
         num_threads: set torch's (process-wide) thread count; None leaves it alone.
+        action_steps: actions executed per plan (the plan's length); None = the config's
+            ``T_a``. The prediction horizon must reach the last one (see
+            :meth:`PolicyConfig.validate`), else :class:`s2r.errors.ConfigError`.
     """
 
     def __init__(
@@ -48,10 +53,18 @@ class DiffusionPolicy:
         seed: int = 0,
         trace: bool = True,
         num_threads: int | None = 1,
+        action_steps: int | None = None,
     ) -> None:
         if num_threads:
             # batch-1 inference gains nothing from threads; on a shared CPU two threads ran ~10x slower
             torch.set_num_threads(num_threads)
+        if action_steps is not None and action_steps != model.cfg.T_a:
+            cfg = dataclasses.replace(model.cfg, T_a=int(action_steps))
+            try:
+                cfg.validate()
+            except ConfigError as exc:
+                raise ConfigError(f"action steps {action_steps}: {exc}") from None
+            model.cfg = cfg
         self.model = model.eval()
         self.trace = trace
         self._net: Any = None
@@ -144,7 +157,8 @@ def model_from_checkpoint(data: dict[str, Any], weights: str = "ema") -> tuple[D
 def load_policy_from_checkpoint(path: str | Path, **overrides: Any) -> DiffusionPolicy:
     """A ready :class:`DiffusionPolicy` from a checkpoint file (EMA weights).
 
-    ``overrides``: ``readout``, ``sampler``, ``num_steps``, ``temperature``, ``seed``.
+    ``overrides``: ``readout``, ``sampler``, ``num_steps``, ``temperature``, ``seed``,
+    ``action_steps``.
     """
     data = load_checkpoint(path)
     model, sn, an = model_from_checkpoint(data)

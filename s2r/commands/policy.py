@@ -48,6 +48,8 @@ def register(subparsers: Any) -> None:
     e.add_argument("--sampler", choices=["ddim", "ddpm"], default=None)
     e.add_argument("--denoise-steps", type=int, default=None, help="denoising steps (default: checkpoint config)")
     e.add_argument("--temperature", type=float, default=None, help="initial-noise temperature")
+    e.add_argument("--action-steps", type=int, default=None,
+                   help="actions executed per plan (default: the checkpoint's T_a, 4)")
     e.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     e.set_defaults(func=_eval)
 
@@ -96,11 +98,13 @@ def _eval(args: argparse.Namespace) -> int:
     if args.episodes is not None:
         seeds = seeds[: max(0, args.episodes)]
     pol = load_policy_from_checkpoint(args.checkpoint, readout=args.readout, sampler=args.sampler,
-                                      num_steps=args.denoise_steps, temperature=args.temperature)
+                                      num_steps=args.denoise_steps, temperature=args.temperature,
+                                      action_steps=args.action_steps)
     res = evaluate_with_latency(pol, seeds, max_steps=args.max_steps, progress=True)
     res["checkpoint"] = str(Path(args.checkpoint))
     res["variant"] = pol.cfg.variant
     res["readout"] = args.readout or pol.model.default_readout
+    res["action_steps"] = pol.cfg.T_a
     if args.json:
         print_json(res)
     else:
