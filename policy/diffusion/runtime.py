@@ -38,7 +38,8 @@ class DiffusionPolicy:
         num_threads: set torch's (process-wide) thread count; None leaves it alone.
         action_steps: actions executed per plan (the plan's length); None = the config's
             ``T_a``. The prediction horizon must reach the last one (see
-            :meth:`PolicyConfig.validate`), else :class:`s2r.errors.ConfigError`.
+            :meth:`PolicyConfig.validate`), else :class:`s2r.errors.ConfigError`. An override
+            replaces ``model.cfg`` (the model is this policy's from then on).
     """
 
     def __init__(
