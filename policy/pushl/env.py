@@ -174,6 +174,33 @@ def reset_state(seed: int) -> NDArray[np.float64]:
     return np.array(out + [au, av], dtype=float)
 
 
+def pd_velocity(
+    px: float, py: float, vx: float, vy: float, target: tuple[float, float], config: PushLConfig, dt: float
+) -> tuple[float, float]:
+    """The pusher's velocity (units/s) after one substep of the PD law
+    ``v += (k_p (target - p) - k_v v) dt`` (p, v: its centre and velocity before it)."""
+    k_p, k_v = config.k_p, config.k_v
+    return (vx + (k_p * (target[0] - px) - k_v * vx) * dt, vy + (k_p * (target[1] - py) - k_v * vy) * dt)
+
+
+def _chipmunk_lib():
+    """pymunk's cffi binding of Chipmunk (private to pymunk; None where it moved)."""
+    try:
+        from pymunk._chipmunk import lib
+
+        probe = pymunk.Space()
+        body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        probe.add(body)
+        lib.cpBodySetVelocity(body._body, (0.0, 0.0))
+        lib.cpBodyGetPosition(body._body).x
+        lib.cpSpaceStep(probe._space, 0.01)
+        return lib
+    except Exception:  # pragma: no cover - depends on pymunk's internals
+        return None
+
+
+_CP = _chipmunk_lib()
+
 #: A saved body state: per block (u, v, theta, vu, vv, omega), then agent (u, v, vu, vv).
 Snapshot = tuple[float, ...]
 
@@ -222,24 +249,34 @@ class PushLEnv:
         self.agent = agent
 
     def _substep(self, target: tuple[float, float] | None) -> None:
+        """One physics substep through pymunk's public API (the reference path)."""
         a = self.agent
         if target is not None:
-            k_p, k_v, dt = self.config.k_p, self.config.k_v, self.dt
             p, v = a.position, a.velocity
-            a.velocity = (
-                v.x + (k_p * (target[0] - p.x) - k_v * v.x) * dt,
-                v.y + (k_p * (target[1] - p.y) - k_v * v.y) * dt,
-            )
+            a.velocity = pd_velocity(p.x, p.y, v.x, v.y, target, self.config, self.dt)
         self.space.step(self.dt)
 
     def simulate(self, action: ArrayLike) -> None:
         """Advance one control step (10 substeps) towards target ``action`` (u, v); no scoring.
 
-        The fast path for planners; :meth:`step` adds scoring and bookkeeping.
+        The fast path for planners; :meth:`step` adds scoring and bookkeeping. It calls
+        Chipmunk through pymunk's own cffi binding (~12x faster than the public API, whose
+        Python overhead dominates at this size) and computes bit-for-bit the same
+        substeps as :meth:`_substep` (tests/test_pushl_env.py checks it); without that
+        binding it falls back to :meth:`_substep`.
         """
         t = (float(action[0]), float(action[1]))
+        if _CP is None:
+            for _ in range(self.n_substeps):
+                self._substep(t)
+            return
+        cfg, dt = self.config, self.dt
+        body, space = self.agent._body, self.space._space
+        get_p, get_v, set_v, step = _CP.cpBodyGetPosition, _CP.cpBodyGetVelocity, _CP.cpBodySetVelocity, _CP.cpSpaceStep
         for _ in range(self.n_substeps):
-            self._substep(t)
+            p, v = get_p(body), get_v(body)
+            set_v(body, pd_velocity(p.x, p.y, v.x, v.y, t, cfg, dt))
+            step(space, dt)
 
     # -------------------------------------------------------------------- state
     def set_state(self, state: ArrayLike) -> None:

@@ -189,6 +189,8 @@ class ExpertPolicy:
         self.last_push: Candidate | None = None
         #: (block, cog goal (2,), primitives left) while a block is drawn off a wall
         self.escape: tuple[int, NDArray[np.float64], int] | None = None
+        #: geometry of the state being planned from (see _approach_geometry); a pure cache
+        self._geo: dict | None = None
 
     # ------------------------------------------------------------------ costs
     def _cost(self, j: int, pose: ArrayLike, target: ArrayLike) -> float:
@@ -372,10 +374,13 @@ class ExpertPolicy:
         return de + self.cfg.angle_weight * math.copysign(1.0, ea) * dth * (1.0 if abs(ea) > 1e-3 else 0.0)
 
     # --------------------------------------------------------------- approach
-    def _approach_path(
-        self, start: NDArray[np.float64], goal: NDArray[np.float64], poses: NDArray[np.float64]
-    ) -> list[NDArray[np.float64]] | None:
-        """Shortest polyline start -> goal keeping ``hard_margin`` off both blocks (visibility graph)."""
+    def _approach_geometry(self, start: NDArray[np.float64], poses: NDArray[np.float64]) -> dict:
+        """The obstacles and visibility-graph nodes of one state (block poses + pusher start),
+        built once and shared by every candidate of a planning call (pure: the same inputs
+        give the same geometry)."""
+        key = (poses.tobytes(), np.asarray(start, dtype=float).tobytes())
+        if self._geo is not None and self._geo["key"] == key:
+            return self._geo
         hard = [sg.Polygon(outline_at(n, poses[j])).buffer(self.cfg.hard_margin) for j, n in enumerate(BLOCK_NAMES)]
         hard_u = shapely.union_all(hard)
         shapely.prepare(hard_u)
@@ -389,20 +394,36 @@ class ExpertPolicy:
                     continue
             hard_s.append(h)
         hard_su = shapely.union_all(hard_s) if hard_s else sg.Polygon()
-
-        def free(p, q) -> bool:
-            geo = hard_su if p is start else hard_u
-            return not geo.intersects(sg.LineString([p, q]))
-
-        if free(start, goal):
-            return [start, goal]
-        nodes = [start, goal]
+        hulls: list[NDArray[np.float64]] = []
         for j, n in enumerate(BLOCK_NAMES):
             hull = sg.Polygon(outline_at(n, poses[j])).convex_hull.buffer(self.cfg.clearance, join_style="mitre")
             for p in np.asarray(hull.exterior.coords)[:-1]:
                 p = np.clip(p, AGENT_MIN, AGENT_MAX)
                 if not hard_u.contains(sg.Point(p)):
-                    nodes.append(p)
+                    hulls.append(p)
+        run_in_hard = [sg.Polygon(outline_at(n, poses[j])).buffer(R - 1.0) for j, n in enumerate(BLOCK_NAMES)]
+        self._geo = {"key": key, "hard_u": hard_u, "hard_su": hard_su, "hulls": hulls,
+                     "free": {}, "run_in_hard": run_in_hard}
+        return self._geo
+
+    def _approach_path(
+        self, start: NDArray[np.float64], goal: NDArray[np.float64], poses: NDArray[np.float64]
+    ) -> list[NDArray[np.float64]] | None:
+        """Shortest polyline start -> goal keeping ``hard_margin`` off both blocks (visibility graph)."""
+        geo = self._approach_geometry(start, poses)
+        hard_u, hard_su, pair_free = geo["hard_u"], geo["hard_su"], geo["free"]
+
+        def free(i: int, k: int) -> bool:
+            if i >= 2 and k >= 2:  # hull node to hull node: the same for every goal
+                key = (i, k) if i < k else (k, i)
+                if key not in pair_free:
+                    pair_free[key] = not hard_u.intersects(sg.LineString([nodes[i], nodes[k]]))
+                return pair_free[key]
+            return not (hard_su if i == 0 else hard_u).intersects(sg.LineString([nodes[i], nodes[k]]))
+
+        nodes = [start, goal] + geo["hulls"]
+        if free(0, 1):
+            return [start, goal]
         N = len(nodes)
         dist = [math.inf] * N
         prev = [-1] * N
@@ -418,7 +439,7 @@ class ExpertPolicy:
                 if k == i:
                     continue
                 nd = d + float(np.linalg.norm(nodes[k] - nodes[i]))
-                if nd < dist[k] and free(nodes[i], nodes[k]):
+                if nd < dist[k] and free(i, k):
                     dist[k], prev[k] = nd, i
                     heapq.heappush(heap, (nd, k))
         if not math.isfinite(dist[1]):
@@ -516,7 +537,7 @@ class ExpertPolicy:
         centre = c.contact + c.normal * (R + 0.5)
         pre = centre - c.direction * self.cfg.standoff
         # chain: run in straight from where the pusher is when that is collision-free
-        hard = [sg.Polygon(outline_at(n, poses[j])).buffer(R - 1.0) for j, n in enumerate(BLOCK_NAMES)]
+        hard = self._approach_geometry(agent, poses)["run_in_hard"]
         seg = sg.LineString([agent, centre])
         if np.linalg.norm(agent - centre) < 2 * self.cfg.standoff and not any(h.intersects(seg) for h in hard):
             return self._line_targets(agent, centre, self.cfg.push_speed)
@@ -525,16 +546,21 @@ class ExpertPolicy:
             return None
         return self._approach_targets(path) + self._line_targets(pre, centre, self.cfg.push_speed)
 
-    def _rollout_lengths(self, snap: Snapshot, c: Candidate, run_in: list, J0: float):
+    def _rollout_lengths(
+        self, snap: Snapshot, c: Candidate, run_in: list, J0: float,
+        origin: NDArray[np.float64] | None = None,
+    ):
         """Simulate run-in + push from the true state, branching at each push length.
 
+        ``origin``: where a straight push's lengths are counted from (default: the
+        contact centre, the pusher centre touching the contact point).
         Returns (best rate, targets) or None."""
         cfg = self.cfg
         sim = self.sim
         sim.restore(snap, fresh=True)
         for t in run_in:
             sim.simulate(t)
-        centre = c.contact + c.normal * (R + 0.5)
+        centre = c.contact + c.normal * (R + 0.5) if origin is None else origin
         targets = list(run_in)
         best = None
         if c.track:

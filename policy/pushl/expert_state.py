@@ -1,0 +1,335 @@
+"""A state-consistent Push-L expert: every decision is a function of the simulator state.
+
+:class:`policy.pushl.expert.ExpertPolicy` keeps memory across primitives (the plan chosen
+at the episode's start, a phase with hysteresis, re-staging and escape counters, the
+queue of a primitive in progress). A policy that sees only states cannot imitate that.
+:class:`StateExpert` reuses its primitives, rollouts and objectives but derives, at every
+planning call, from the current state alone (block poses, pusher position **and
+velocity**; deterministic tie-breaks):
+
+* **plan** (tiling + order): the "near" rule ``near_weight * cost(first -> goal) +
+  cost(second -> staging)``, which does not flip as the first block turns;
+* **phase**: 1 until the first block is within the placing tolerance; 3 while the second
+  block lies in a corridor from its staging pose to its slot that widens towards the
+  slot (or the goal coverage exceeds ``insert_coverage``), where the first block may be
+  off by ``insert_slack`` times the tolerance; else 2;
+* **continuation**: when the pusher touches a block, pushes from the current contact
+  start at once, from the point the pusher is already tracking (its position plus the PD
+  lag of its velocity), and the candidate that continues the current motion gets a
+  bonus ``continue_bonus``: a push in progress goes on because it is still the best
+  choice from the new state;
+* **recovery** within one call: restage further out (+30, +60, +90), draw a block stuck
+  at a wall towards the arena centre, else back the pusher off the blocks (never a
+  hold, which would leave the state, and so the next plan, unchanged).
+
+``act`` executes at most ``replan_every`` targets of a plan before planning again from
+the state (``None``: the whole primitive); the plan itself never depends on what came
+before. Units: sim units, radians, control steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely.geometry as sg
+from numpy.typing import NDArray
+
+from policy.pushl.env import PushLConfig, PushLEnv, evaluate_poses
+from policy.pushl.expert import (
+    AGENT_MAX,
+    AGENT_MIN,
+    ARENA_CENTRE,
+    GOAL_RECT,
+    R,
+    Candidate,
+    ExpertConfig,
+    ExpertPolicy,
+    cog_world,
+    target_poses,
+    wrap,
+)
+from transforms.blocks import BLOCK_NAMES, outline_at
+
+
+def pd_lag_seconds(config: PushLConfig | None = None) -> float:
+    """Steady-state lag (s) of the pusher's PD law: while it follows targets that advance
+    by the same step every control step, the last target sent lies ``lag * velocity``
+    ahead of the pusher centre (0.16 s with the SPEC gains at 100 / 10 Hz). The same
+    semi-implicit Euler substeps as :meth:`PushLEnv.simulate`, on a unit ramp."""
+    cfg = config or PushLConfig()
+    dt, n = 1.0 / cfg.sim_hz, cfg.sim_hz // cfg.control_hz
+    p = v = x = 0.0
+    for _ in range(400):
+        x += 1.0
+        for _ in range(n):
+            v += (cfg.k_p * (x - p) - cfg.k_v * v) * dt
+            p += v * dt
+    return (x - p) / v
+
+
+#: :func:`pd_lag_seconds` of the simulation's PD law (s).
+PD_LAG_S = pd_lag_seconds()
+
+
+@dataclass(frozen=True)
+class StateExpertConfig(ExpertConfig):
+    """:class:`ExpertConfig` plus the state rules (sim units, radians, control steps)."""
+
+    near_weight: float = 2.0  # plan cost: near_weight * cost(first) + cost(second -> staging)
+    insert_slack: float = 3.0  # first-block tolerance factor while the second is inserting
+    insert_coverage: float = 0.8  # phase 3 above this summed goal coverage
+    corridor_lat: tuple[float, float] = (5.0, 15.0)  # lateral tolerance at staging, at slot
+    corridor_ang: tuple[float, float] = (0.08, 0.25)  # angle tolerance at staging, at slot
+    contact_gap: float = 2.0  # the pusher touches a block within this of R (sim units)
+    continue_bonus: float = 1.5  # rate factor of the push that continues the current motion
+    continue_cos: float = 0.9  # ... whose first direction is within acos(this) of the velocity
+    min_speed: float = 20.0  # pusher speed (units/s) below which there is no current motion
+    restage_steps: tuple[float, ...] = (30.0, 60.0, 90.0)
+    backoff: float = 30.0  # recovery step away from the blocks (sim units)
+    replan_every: int | None = 4  # act: re-plan from the state after this many targets
+
+
+class StateExpert(ExpertPolicy):
+    """Scripted expert whose every plan is a function of the simulator state.
+
+    Implements :class:`policy.pushl.evaluate.Policy`. ``plan_from(env)`` is the pure
+    part (the same state gives the same targets, whatever came before); ``act`` only
+    buffers up to ``replan_every`` of them.
+    """
+
+    def __init__(self, config: StateExpertConfig | None = None) -> None:
+        super().__init__(config or StateExpertConfig())
+        self.cfg: StateExpertConfig
+
+    def reset(self) -> None:
+        super().reset()
+        self.pending: list[NDArray[np.float64]] = []
+
+    # ------------------------------------------------------------ state rules
+    def choose_plan(self, poses: NDArray[np.float64]) -> tuple[bool, int]:
+        """(swapped, first block) by the near rule; ties go to the earlier of
+        (nominal, L0 first), (nominal, L1), (swapped, L0), (swapped, L1)."""
+        best, best_c = (False, 0), math.inf
+        for swapped in (False, True):
+            T = target_poses(swapped)
+            for f in (0, 1):
+                s = 1 - f
+                c = self.cfg.near_weight * self._cost(f, poses[f], T[f])
+                c += self._cost(s, poses[s], self._staging_at(s, T, 0.0))
+                if c < best_c - 1e-9:
+                    best, best_c = (swapped, f), c
+        return best
+
+    def _staging_at(self, s: int, T: NDArray[np.float64], extra: float) -> NDArray[np.float64]:
+        th = T[s, 2]
+        st = T[s].copy()
+        d = self.cfg.staging_distance + extra
+        st[0] += d * math.sin(th)
+        st[1] -= d * math.cos(th)
+        return st
+
+    def phase_from(self, poses: NDArray[np.float64], plan: tuple[bool, int]) -> int:
+        """The phase (1, 2 or 3) of ``poses`` under ``plan`` (see the module doc)."""
+        cfg = self.cfg
+        swapped, f = plan
+        s = 1 - f
+        T = target_poses(swapped)
+        nf = BLOCK_NAMES[f]
+        ef = float(np.linalg.norm(cog_world(nf, poses[f]) - cog_world(nf, T[f])))
+        af = abs(wrap(poses[f, 2] - T[f, 2]))
+        tight = ef < cfg.place_pos_tol and af < cfg.place_ang_tol
+        loose = ef < cfg.insert_slack * cfg.place_pos_tol and af < cfg.insert_slack * cfg.place_ang_tol
+        if not loose:
+            return 1
+        inserting = self._in_corridor(s, poses, T) or evaluate_poses(poses)["coverage"] > cfg.insert_coverage
+        if inserting:
+            return 3
+        return 2 if tight else 1
+
+    def _in_corridor(self, s: int, poses: NDArray[np.float64], T: NDArray[np.float64]) -> bool:
+        """Does the second block lie between its staging pose and its slot, within a
+        lateral / angular tolerance that widens towards the slot?"""
+        cfg = self.cfg
+        th = T[s, 2]
+        axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
+        name = BLOCK_NAMES[s]
+        d = cog_world(name, poses[s]) - cog_world(name, T[s])
+        along = float(d @ axis)  # -staging at the staging pose, 0 in the slot
+        lat = abs(float(d @ np.array([axis[1], -axis[0]])))
+        if not (-cfg.staging_distance - 25.0 < along < 5.0):
+            return False
+        frac = float(np.clip(1.0 + along / cfg.staging_distance, 0.0, 1.0))
+        lat_tol = cfg.corridor_lat[0] + frac * (cfg.corridor_lat[1] - cfg.corridor_lat[0])
+        ang_tol = cfg.corridor_ang[0] + frac * (cfg.corridor_ang[1] - cfg.corridor_ang[0])
+        return lat < lat_tol and abs(wrap(poses[s, 2] - th)) < ang_tol
+
+    # ------------------------------------------------------------ candidates
+    def _touching(self, poses: NDArray[np.float64], agent: NDArray[np.float64]):
+        """(block, contact point, outward normal) of the block the pusher touches, or None."""
+        p = sg.Point(agent)
+        best = None
+        for j, n in enumerate(BLOCK_NAMES):
+            poly = sg.Polygon(outline_at(n, poses[j]))
+            d = poly.exterior.distance(p)
+            if d < R + self.cfg.contact_gap and not poly.contains(p) and (best is None or d < best[0]):
+                best = (d, j, poly)
+        if best is None:
+            return None
+        _, j, poly = best
+        c = np.asarray(poly.exterior.interpolate(poly.exterior.project(p)).coords[0], dtype=float)
+        n = agent - c
+        ln = float(np.linalg.norm(n))
+        if ln < 1e-6:
+            return None
+        return j, c, n / ln
+
+    def _contact_candidates(self, j: int, c: NDArray[np.float64], n: NDArray[np.float64],
+                            poses: NDArray[np.float64], vel: NDArray[np.float64]) -> list[Candidate]:
+        """Pushes from the current contact: along the inward normal, tilted, along the
+        current motion, and a turning push that follows the contact point."""
+        dirs = [-n]
+        for tilt in self.cfg.tilts:
+            if tilt:
+                t_hat = np.array([-n[1], n[0]])
+                d = -n * math.cos(tilt) + t_hat * math.sin(tilt)
+                dirs.append(d / np.linalg.norm(d))
+        sp = float(np.linalg.norm(vel))
+        if sp > self.cfg.min_speed and float(vel @ -n) / sp > 0.2:
+            dirs.append(vel / sp)
+        out = [Candidate(j, c, d, n, chained=True) for d in dirs]
+        th = poses[j, 2]
+        cs, sn = math.cos(-th), math.sin(-th)
+        rel = c - poses[j, :2]
+        lc = np.array([cs * rel[0] - sn * rel[1], sn * rel[0] + cs * rel[1]])
+        ln_ = np.array([cs * n[0] - sn * n[1], sn * n[0] + cs * n[1]])
+        out.append(Candidate(j, c, -n, n, track=True, local_contact=lc, local_normal=ln_, chained=True))
+        return out
+
+    def _lead_point(self, agent: NDArray[np.float64], vel: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The last target of a pusher at ``agent`` moving at ``vel`` (units/s) that follows
+        evenly spaced targets: ``agent + vel * PD_LAG_S``."""
+        return agent + vel * PD_LAG_S
+
+    # ------------------------------------------------------------------- plan
+    def plan_from(self, env: PushLEnv) -> list[NDArray[np.float64]]:
+        """Targets (sim units) from the state of ``env`` alone (``env`` is not stepped)."""
+        snap = env.save()
+        poses = env.block_poses()
+        agent = env.agent_pos
+        vel = np.array(snap[14:16], dtype=float)
+        plan = self.choose_plan(poses)
+        self.plan = plan
+        self.phase = self.phase_from(poses, plan)
+        self.escape = None
+        self.relaxed = False
+        swapped, f = plan
+        s = 1 - f
+        T = target_poses(swapped)
+        touch = self._touching(poses, agent)
+        for extra in (0.0,) + (self.cfg.restage_steps if self.phase >= 2 else ()):
+            self.s_goal = self._detour(s, poses, self._staging_at(s, T, extra))
+            if extra and self.phase == 3:
+                self.phase = 2
+            for relaxed in (False, True):
+                self.relaxed = relaxed
+                out = self._best(env, snap, poses, agent, vel, touch)
+                if out is not None:
+                    return out
+        # stuck: draw the active block off a wall, else back off the blocks
+        self.relaxed = False
+        active = f if self.phase == 1 else s
+        if self._wall_distance(active, poses) < self.cfg.escape_wall_dist:
+            g = cog_world(BLOCK_NAMES[active], poses[active])
+            to_c = ARENA_CENTRE - g
+            goal = g + to_c / max(float(np.linalg.norm(to_c)), 1e-6) * self.cfg.escape_distance
+            self.escape = (active, goal, 1)
+            out = self._best(env, snap, poses, agent, vel, touch)
+            self.escape = None
+            if out is not None:
+                return out
+        if self.debug:
+            self.log.append(("backoff", self.phase))
+        return self._back_off(poses, agent)
+
+    def _back_off(self, poses: NDArray[np.float64], agent: NDArray[np.float64]) -> list:
+        """Move the pusher ``backoff`` units away from the nearest block (towards the arena
+        centre when it touches none)."""
+        p = sg.Point(agent)
+        polys = [sg.Polygon(outline_at(n, poses[j])) for j, n in enumerate(BLOCK_NAMES)]
+        j = int(np.argmin([q.distance(p) for q in polys]))
+        c = np.asarray(polys[j].exterior.interpolate(polys[j].exterior.project(p)).coords[0])
+        away = agent - c
+        if np.linalg.norm(away) < 1e-6 or polys[j].contains(p):
+            away = ARENA_CENTRE - agent
+        away = away / max(float(np.linalg.norm(away)), 1e-6)
+        end = np.clip(agent + away * self.cfg.backoff, AGENT_MIN, AGENT_MAX)
+        return self._line_targets(agent, end, self.cfg.approach_speed)
+
+    def _best(self, env: PushLEnv, snap, poses, agent, vel, touch) -> list | None:
+        """The best primitive's targets for the current phase / goal settings, or None."""
+        cfg = self.cfg
+        swapped, f = self.plan  # type: ignore[misc]
+        s = 1 - f
+        J0 = self._objective(poses)
+        obstacles = [sg.Polygon(outline_at(n, poses[j])) for j, n in enumerate(BLOCK_NAMES)]
+        if self.escape is not None:
+            blocks = [self.escape[0]]
+        else:
+            blocks = [f] if self.phase == 1 else [s]
+            if self.relaxed:
+                blocks = [f, s]
+            elif self.phase == 1 and obstacles[s].intersection(GOAL_RECT.buffer(10.0)).area > 1.0:
+                blocks.append(s)
+        T = target_poses(swapped)
+        tgt = {f: T[f], s: (self.s_goal if self.phase == 2 else T[s])}
+        cands: list[Candidate] = []
+        for j in blocks:
+            cs = self._contacts(j, poses, obstacles)
+            if touch is not None and touch[0] == j:
+                cs = self._contact_candidates(j, touch[1], touch[2], poses, vel) + cs
+            if (self.phase > 1 or j == f) and not self.relaxed and self.escape is None:
+                cs = [c for c in cs if c.chained or self._predicted_gain(c, poses, tgt[j]) < 0.0]
+            cands += cs
+        sp = float(np.linalg.norm(vel))
+        lead = self._lead_point(agent, vel)
+        # a moving pusher plans on from the target it is tracking, unless that lies in a block
+        # (mid-push: only the contact candidates go on from there)
+        start = agent
+        if sp > cfg.min_speed and not any(o.distance(sg.Point(lead)) < R - 1.0 for o in obstacles):
+            start = lead
+        best_rate, best_targets = 1e-3, None
+        for c in cands:
+            origin = None
+            if c.chained:
+                # push on at once from the point the pusher already tracks (no run-in)
+                run_in = []
+                centre = c.contact + c.normal * (R + 0.5)
+                origin = centre + c.direction * max(0.0, float((lead - centre) @ c.direction))
+            else:
+                run_in = self._run_in(c, start, poses)
+                if run_in is None:
+                    continue
+            res = self._rollout_lengths(snap, c, run_in, J0, origin)
+            if res is None:
+                continue
+            rate = res[0]
+            d0 = res[1][0] - lead
+            if (rate > 0 and sp > cfg.min_speed and np.linalg.norm(d0) > 1e-6
+                    and float(d0 @ vel) / (sp * float(np.linalg.norm(d0))) > cfg.continue_cos):
+                rate *= cfg.continue_bonus
+            if rate > best_rate:
+                best_rate, best_targets, best_c = rate, res[1], c
+        if self.debug and best_targets is not None:
+            kind = ("T" if best_c.track else "S") + ("c" if best_c.chained else "")
+            self.log.append((self.phase, self.plan, best_c.block, kind, round(J0, 1), round(best_rate, 2), len(best_targets), bool(self.relaxed), self.escape is not None))
+        return best_targets
+
+    def act(self, obs: NDArray[np.float64], env: PushLEnv) -> NDArray[np.float64]:
+        if not self.pending:
+            targets = self.plan_from(env)
+            k = self.cfg.replan_every
+            self.pending = list(targets if k is None else targets[:k])
+        t = np.clip(self.pending.pop(0), AGENT_MIN - 5, AGENT_MAX + 5)
+        return np.asarray(t, dtype=float)
