@@ -105,11 +105,15 @@ class RerunLogger:
             if np.isfinite(e.rmse):
                 rec.log(f"quality/{b}/rmse_mm", rr.Scalars(float(e.rmse) * 1e3))
 
-    def close(self) -> Path:
-        """Flush and rename the .rrd onto its target."""
+    def close(self, note: str | None = None) -> Path:
+        """Flush and rename the .rrd onto its target. ``note``: one text line logged last
+        (e.g. that the run was stopped early), so a cut-short recording says so."""
         if self._closed:
             return self.path
         self._closed = True
+        if note:
+            with contextlib.suppress(Exception):
+                self.rec.log("log/status", self.rr.TextLog(note, level="WARN"), static=True)
         self.rec.flush()
         self.rec.disconnect()
         os.replace(self._tmp, self.path)

@@ -8,18 +8,12 @@ from typing import Any
 
 import numpy as np
 
+from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.errors import S2RError
 
-
-def _floats(text: str, n: int, what: str) -> np.ndarray:
-    try:
-        vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
-    except ValueError:
-        raise S2RError(f"{what}: expected {n} comma-separated numbers, got {text!r}") from None
-    if len(vals) != n:
-        raise S2RError(f"{what}: expected {n} comma-separated numbers, got {len(vals)} in {text!r}")
-    return np.array(vals)
+#: Pusher tip offsets accepted along tool z (m): the pusher sticks out of the flange.
+TCP_OFFSET = at.float_in(0.0, 0.5, lo_open=True, unit="m")
 
 
 def _fmt(v: Any) -> str:
@@ -31,7 +25,7 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
     from s2r.defaults import TCP_OFFSET_M
 
-    q = _floats(args.q, 6, "--q (joint angles, rad)")
+    q = np.array(args.q)
     tcp = args.tcp_offset if args.tcp_offset is not None else TCP_OFFSET_M
     T = fk(q, tcp)
     Tp = pusher_fk(q, tcp)
@@ -48,8 +42,8 @@ def cmd_ik(args: argparse.Namespace) -> int:
     from s2r.robot.ik import IKConfig, solve_ik
     from transforms.rig import load_rig
 
-    target = _floats(args.target, 3, "--target (x,y,z, m)")
-    q_init = _floats(args.q_init, 6, "--q-init (rad)") if args.q_init else None
+    target = np.array(args.target)
+    q_init = np.array(args.q_init) if args.q_init else None
     rig = None
     if args.frame == "world" or args.rig:
         rig_path = args.rig or DEFAULT_RIG_PATH
@@ -95,21 +89,24 @@ def register(subparsers: Any) -> None:
     _, sub = add_group(subparsers, "robot", "UR5e model: forward/inverse kinematics and the URDF")
 
     p = sub.add_parser("fk", help="forward kinematics: T_base_tool0 and the pusher tip for joint angles")
-    p.add_argument("--q", required=True, help="6 joint angles in rad, comma-separated: q1,...,q6")
-    p.add_argument("--tcp-offset", type=float, default=None, help="pusher tip offset along tool z (m; default 0.12)")
+    at.add_vector(p, "--q", n=6, what="joint angles, rad", required=True, metavar="Q",
+                  help="6 joint angles in rad: q1 ... q6 or q1,...,q6 (negative values as they are: --q -1.57 ...)")
+    p.add_argument("--tcp-offset", type=TCP_OFFSET, default=None, help="pusher tip offset along tool z (m; default 0.12)")
     p.add_argument("--json", action="store_true", help="print JSON (T_base_tool0, pusher_base)")
     p.set_defaults(func=cmd_fk)
 
     p = sub.add_parser("ik", help="inverse kinematics: joints putting the pusher tip at a point, tool down")
-    p.add_argument("--target", required=True, help="pusher tip x,y,z in metres")
+    at.add_vector(p, "--target", n=3, what="x, y, z in metres", required=True, metavar="X",
+                  help="pusher tip in metres: X Y Z or X,Y,Z (negative values as they are: --target -0.2 -0.2 0.015)")
     p.add_argument("--frame", choices=("world", "base"), default="base", help="frame of --target (default base)")
     p.add_argument("--rig", help="rig file giving robot.T_world_base (default: the synthetic rig)")
-    p.add_argument("--q-init", help="current joints q1,...,q6 (rad) for a warm start")
-    p.add_argument("--tcp-offset", type=float, default=None, help="pusher tip offset (m); default: rig's or 0.12")
+    at.add_vector(p, "--q-init", n=6, what="joint angles, rad", metavar="Q",
+                  help="current joints q1 ... q6 (rad) for a warm start")
+    p.add_argument("--tcp-offset", type=TCP_OFFSET, default=None, help="pusher tip offset (m); default: rig's or 0.12")
     p.add_argument("--json", action="store_true", help="print JSON (q, position_error_m, iterations, time_ms)")
     p.set_defaults(func=cmd_ik)
 
     p = sub.add_parser("urdf", help="write the generated UR5e + pusher URDF")
-    p.add_argument("--out", required=True, help="output .urdf path")
-    p.add_argument("--tcp-offset", type=float, default=None, help="pusher tip offset along tool z (m)")
+    p.add_argument("--out", required=True, type=at.output_file(), help="output .urdf path")
+    p.add_argument("--tcp-offset", type=TCP_OFFSET, default=None, help="pusher tip offset along tool z (m)")
     p.set_defaults(func=cmd_urdf)

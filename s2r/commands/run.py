@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from s2r import argtypes as at
 from s2r.commands._util import print_json
 
 
@@ -34,8 +35,10 @@ def _run(args: argparse.Namespace) -> int:
         raise S2RError(f"--max-steps must be at least 1, got {args.max_steps}")
     if args.episodes is not None and args.episodes < 1:
         raise S2RError(f"--episodes must be at least 1, got {args.episodes}")
-    if args.max_tip_speed <= 0:
+    if not args.max_tip_speed > 0:  # also refuses NaN (the argument type already does)
         raise S2RError(f"--max-tip-speed must be positive m/s, got {args.max_tip_speed}")
+    if args.seed is not None and args.seed + (args.episodes or 1) - 1 > at.SEED_MAX:
+        raise S2RError(f"--seed {args.seed} with {args.episodes or 1} episodes passes the largest seed {at.SEED_MAX}")
     if args.scene != "synthetic":
         return _run_real(args)
     episodes = _initial_states(args)
@@ -68,6 +71,7 @@ def _run(args: argparse.Namespace) -> int:
         logger = LoopRerunLogger(args.rrd, session.rig)
     results = []
     t0 = time.perf_counter()
+    stopped = True
     try:
         for name, state in episodes:
             bar = tqdm(total=cfg.max_steps, desc=f"episode {name}", unit="step", file=sys.stderr, leave=False)
@@ -89,9 +93,11 @@ def _run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             results.append((name, state, out))
+        stopped = False
     finally:
         if logger is not None:
-            logger.close()
+            # a stopped run (Ctrl-C, an error) still leaves a complete .rrd that says so
+            logger.close(note=f"run stopped after {len(results)} of {len(episodes)} episodes" if stopped else None)
         session.close()
     loop_ms = [o.latency.get("loop", {}).get("median_ms", np.nan) for _, _, o in results] or [np.nan]
     summary = {
@@ -191,23 +197,24 @@ def register(subparsers) -> None:
     p.add_argument("--serials", default=None, help="real scene: cam0=SERIAL,cam1=SERIAL,...")
     p.add_argument("--robot", default="dry-run", help="real scene: 'dry-run' (log only) or 'ur:HOST' (ur_rtde)")
     p.add_argument("--recording", default=None, help="playback scene: recording file (SPEC section 4)")
-    p.add_argument("--episodes", type=int, default=None, help="number of episodes (default 1, or all init states)")
-    p.add_argument("--seed", type=int, default=None, help="first Push-L reset seed (default 100000)")
+    p.add_argument("--episodes", type=at.positive_int(), default=None, help="number of episodes (default 1, or all init states)")
+    p.add_argument("--seed", type=at.seed, default=None, help="first Push-L reset seed (default 100000)")
     p.add_argument("--init-states", default=None, help="JSON list of [u0,v0,th0,u1,v1,th1,agent_u,agent_v]")
     p.add_argument("--policy", default=None, help="checkpoint .pt or 'expert' (default: fixtures/policy/ours.pt)")
-    p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--max-steps", type=at.positive_int(), default=500)
     p.add_argument("--physics", choices=["pushl", "mujoco"], default="pushl",
                    help="block physics of the synthetic table: the training simulation (default) or MuJoCo contacts")
     p.add_argument("--cameras", default=None, help="comma-separated subset of cameras to use (e.g. to test a missing one)")
     p.add_argument("--perception", choices=["vision", "oracle"], default="vision",
                    help="synthetic: the real perception pipeline (default) or the true poses without rendering "
                    "(a diagnostic that separates bridge/policy failures from perception failures)")
-    p.add_argument("--max-tip-speed", type=float, default=1.0,
+    p.add_argument("--max-tip-speed", type=at.positive_float("m/s"), default=1.0,
                    help="synthetic: pusher speed limit (m/s) of the safety envelope; faster commands are clamped")
     p.add_argument("--arm", choices=["servo", "dynamic"], default="servo",
                    help="synthetic arm: exact servo tracking (default) or MuJoCo position actuators (lags ~4 mm)")
     p.add_argument("--no-shadows", action="store_true", help="synthetic: render without shadows (about 2x faster)")
     p.add_argument("--ideal-sensors", action="store_true", help="no depth / colour noise")
-    p.add_argument("--rrd", default=None, help="save a rerun recording of the run")
+    p.add_argument("--rrd", default=None, type=at.output_file((".rrd",), "rerun recording"),
+                   help="save a rerun recording of the run (a stopped run leaves a complete file that says so)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=_run)
