@@ -58,10 +58,47 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("refuse", "clamp"):
             raise SafetyError(f"SafetyConfig.mode must be 'refuse' or 'clamp', got {self.mode!r}")
+        # every limit finite and positive: a NaN limit would turn its check off (x > nan is never true)
+        for name in ("tip_z_min_m", "tip_z_max_m", "min_base_radius_m", "max_tip_speed_mps", "max_tip_step_m",
+                     "max_joint_speed", "max_joint_step_rad", "tcp_offset_m"):
+            v = getattr(self, name)
+            try:
+                ok = math.isfinite(float(v)) and float(v) > 0
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise SafetyError(f"SafetyConfig.{name} must be a finite positive number, got {v!r}")
+            setattr(self, name, float(v))
+        if self.tip_z_max_m <= self.tip_z_min_m:
+            raise SafetyError(
+                f"SafetyConfig.tip_z_max_m = {self.tip_z_max_m} must exceed tip_z_min_m = {self.tip_z_min_m}")
+        lo, hi = self._vector("workspace.min", self.workspace.min, 3), self._vector("workspace.max", self.workspace.max, 3)
+        if np.any(hi <= lo):
+            raise SafetyError(f"SafetyConfig.workspace: max {hi.tolist()} must exceed min {lo.tolist()} on every axis")
+        if max(lo[2], self.tip_z_min_m) >= min(hi[2], self.tip_z_max_m):
+            raise SafetyError(
+                f"SafetyConfig: the tip height range [{self.tip_z_min_m}, {self.tip_z_max_m}] m does not overlap "
+                f"the workspace z range [{lo[2]}, {hi[2]}] m")
+        ql, qu = self._vector("q_lower", self.q_lower, 6), self._vector("q_upper", self.q_upper, 6)
+        if np.any(qu <= ql):
+            raise SafetyError("SafetyConfig.q_upper must exceed q_lower for every joint")
+        if not (isinstance(self.max_log, int) and self.max_log > 0):
+            raise SafetyError(f"SafetyConfig.max_log must be a positive integer, got {self.max_log!r}")
         if self.max_joint_speed > QD_MAX + 1e-12:
             raise SafetyError(
                 f"SafetyConfig.max_joint_speed = {self.max_joint_speed:.3f} rad/s exceeds the UR5e limit {QD_MAX:.3f} rad/s"
             )
+
+
+    @staticmethod
+    def _vector(name: str, value: Any, n: int) -> NDArray[np.float64]:
+        try:
+            v = np.asarray(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise SafetyError(f"SafetyConfig.{name} must be {n} finite numbers, got {value!r}") from None
+        if v.shape != (n,) or not np.all(np.isfinite(v)):
+            raise SafetyError(f"SafetyConfig.{name} must be {n} finite numbers, got {v.tolist()}")
+        return v
 
 
 @dataclass
@@ -181,6 +218,18 @@ class SafetyEnvelope:
                 msgs.append(f"pusher step {dist:.4f} m > maximum {c.max_tip_step_m:.4f} m")
             if dist > allowed:
                 p = self._last_target + step * (allowed / dist)
+                # the keep-out cylinder is not convex: the shortened step may end inside it
+                pb = self.world_to_base(p)
+                r = math.hypot(pb[0], pb[1])
+                if r < c.min_base_radius_m:
+                    d = pb[:2] / r if r > 1e-9 else np.array([1.0, 0.0])
+                    pb[:2] = d * c.min_base_radius_m
+                    q = self.base_to_world(pb)
+                    ok = (float(np.linalg.norm(q - self._last_target)) <= allowed + 1e-12
+                          and np.all(q >= lo - 1e-12) and np.all(q <= hi + 1e-12))
+                    p = q if ok else self._last_target.copy()
+                    if not ok:
+                        msgs.append("the shortened step would enter the base keep-out: holding the last target")
         if msgs and c.mode == "refuse":
             self._violation("target", req, msgs)
         self._last_target, self._last_target_t = p.copy(), t
