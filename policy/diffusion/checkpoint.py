@@ -19,6 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from s2r.atomic import atomic_path
@@ -58,7 +59,35 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"policy checkpoint {path}: not an s2r policy checkpoint (format {FORMAT!r} expected)")
     if int(data.get("version", -1)) > VERSION:
         raise ConfigError(f"policy checkpoint {path}: version {data.get('version')} is newer than supported {VERSION}")
+    check_checkpoint(data, path)
     return data
+
+
+def check_checkpoint(data: dict[str, Any], path: str | Path) -> None:
+    """Raise :class:`ConfigError` naming the key when a checkpoint lacks what running the
+    policy needs (config, normalisers, EMA weights) or holds NaN / inf weights."""
+    for key in ("policy_config", "normalizers", "ema"):
+        if not isinstance(data.get(key), dict):
+            raise ConfigError(f"policy checkpoint {path}: missing key '{key}' (a damaged or foreign file?)")
+    norms = data["normalizers"]
+    for key in ("state", "action"):
+        if not isinstance(norms.get(key), dict):
+            raise ConfigError(f"policy checkpoint {path}: missing key 'normalizers.{key}'")
+    if not isinstance(data["ema"].get("model"), dict):
+        raise ConfigError(f"policy checkpoint {path}: missing key 'ema.model' (the EMA weights)")
+    for where, sd in (("ema.model", data["ema"]["model"]), ("normalizers.state", norms["state"]),
+                      ("normalizers.action", norms["action"])):
+        for name, v in sd.items():
+            if torch.is_tensor(v):
+                bad = v.is_floating_point() and not bool(torch.isfinite(v).all())
+            else:
+                try:
+                    bad = not bool(np.all(np.isfinite(np.asarray(v, dtype=float))))
+                except (TypeError, ValueError):
+                    bad = True
+            if bad:
+                raise ConfigError(f"policy checkpoint {path}: {where}.{name} contains NaN or inf "
+                                  "(trained on bad data?)")
 
 
 def export_checkpoint(src: str | Path, dst: str | Path) -> Path:

@@ -25,6 +25,10 @@ from s2r.errors import ConfigError
 from transforms.blocks import goal_rectangle_centre
 
 
+#: Width of ``obs/keypoints``: 2 blocks x 7 keypoints x (u, v).
+KEYPOINT_WIDTH = 28
+
+
 @dataclass
 class Demonstrations:
     """All episodes concatenated: states (N, S), actions (N, A), episode_ends (E,) exclusive."""
@@ -95,6 +99,19 @@ def load_demonstrations(path: str | Path) -> Demonstrations:
                     f"demonstrations {path}: /data/{name} shapes keypoints {kp.shape}, agent_pos {ag.shape}, "
                     f"actions {ac.shape}: expected (T, K), (T, 2), (T, 2) with the same T"
                 )
+            if kp.shape[-1] != KEYPOINT_WIDTH:
+                raise ConfigError(
+                    f"demonstrations {path}: /data/{name}/obs/keypoints has width {kp.shape[-1]}, expected "
+                    f"{KEYPOINT_WIDTH} (7 keypoints x (u, v) per block, transforms.blocks)"
+                )
+            for key, arr in (("obs/keypoints", kp), ("obs/agent_pos", ag), ("actions", ac)):
+                bad = ~np.isfinite(arr)
+                if bad.any():
+                    row = int(np.argwhere(bad)[0][0])
+                    raise ConfigError(
+                        f"demonstrations {path}: /data/{name}/{key} holds NaN or inf ({int(bad.sum())} values, "
+                        f"first at step {row}); fix or drop that episode"
+                    )
             if len(kp) == 0:
                 continue
             states.append(np.concatenate([kp, ag], axis=1))

@@ -278,8 +278,13 @@ def train(
     demos = load_demonstrations(data)
     last = out_dir / "last.pt"
     ckpt = None
-    if resume and last.is_file():
+    if resume and not last.is_file():
+        raise ConfigError(f"--resume: {last} does not exist (nothing to continue); drop --resume to start a new run")
+    if resume:
         ckpt = load_checkpoint(last)
+        missing = [k for k in ("model", "optimizer", "rng", "step", "train_config") if k not in ckpt]
+        if missing:
+            raise ConfigError(f"{last}: cannot be resumed: it lacks {', '.join(missing)} (an exported checkpoint?)")
         check_fingerprint(ckpt, demos.fingerprint, last, data)
         pcfg = policy_config_from_dict(ckpt["policy_config"])
         if pcfg.variant != variant:

@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 
 DEFAULT_SEEDS = "100000-100049"
@@ -17,45 +18,49 @@ def register(subparsers: Any) -> None:
     p = sub.add_parser("train", help="Train one variant on a demonstration file (robomimic HDF5).")
     p.add_argument("--data", required=True, help="demonstrations HDF5 (/data/demo_<i>/obs/{keypoints,agent_pos}, actions)")
     p.add_argument("--variant", required=True, choices=["ours", "ours-no-inv", "dp"])
-    p.add_argument("--out", required=True, help="output folder (last.pt, ema_<step>.pt, best.pt, train_log.jsonl)")
-    p.add_argument("--steps", type=int, default=None, help="total optimiser steps (default 20000)")
-    p.add_argument("--batch", type=int, default=None, help="batch size (default 128)")
+    p.add_argument("--out", required=True, type=at.output_dir,
+                   help="output folder (last.pt, ema_<step>.pt, best.pt, train_log.jsonl)")
+    p.add_argument("--steps", type=at.positive_int(), default=None, help="total optimiser steps (default 20000)")
+    p.add_argument("--batch", type=at.positive_int(), default=None, help="batch size (default 128)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (same --data required)")
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-3)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
-    p.add_argument("--checkpoint-every", type=int, default=None, help="write last.pt every N steps (default 1000)")
-    p.add_argument("--eval-every", type=int, default=None, help="closed-loop check every N steps (default off)")
-    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per periodic check (default 4)")
-    p.add_argument("--down-dims", default=None, help="U-Net channels (default 64,128) (new runs only)")
-    p.add_argument("--seed", type=int, default=None, help="training RNG seed (default 0)")
-    p.add_argument("--pusher-loss-weight", type=float, default=None,
+    p.add_argument("--lr", type=at.positive_float(), default=None, help="peak learning rate (default 1e-3)")
+    p.add_argument("--threads", type=at.positive_int(), default=None, help="torch threads (default 1)")
+    p.add_argument("--checkpoint-every", type=at.positive_int(), default=None,
+                   help="write last.pt every N steps (default 1000)")
+    p.add_argument("--eval-every", type=at.nonneg_int(), default=None, help="closed-loop check every N steps (default off)")
+    p.add_argument("--eval-episodes", type=at.positive_int(), default=None, help="episodes per periodic check (default 4)")
+    p.add_argument("--down-dims", default=None, type=at.int_list(1, None, "channel counts"),
+                   help="U-Net channels (default 64,128) (new runs only)")
+    p.add_argument("--seed", type=at.seed, default=None, help="training RNG seed (default 0)")
+    p.add_argument("--pusher-loss-weight", type=at.positive_float(), default=None,
                    help="weight of the 2 pusher entries in L_pred (state variants; default 1 = plain mean); "
                         "may change on --resume")
     p.add_argument("--augment", choices=["none", "rot180"], default=None,
                    help="rot180: also train on windows turned by pi about the goal rectangle's centre "
                         "(the swapped tiling; windows near a wall are left as they are) (new runs only; default none)")
-    p.add_argument("--minutes", type=float, default=None,
+    p.add_argument("--minutes", type=at.positive_float("minutes"), default=None,
                    help="stop this run after M minutes of wall time (last.pt written; --resume continues)")
     p.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="Closed-loop success on Push-L test seeds.")
-    e.add_argument("--checkpoint", required=True, help="policy checkpoint (.pt)")
+    e.add_argument("--checkpoint", default=None,
+                   help="policy checkpoint (.pt; default: the shipped fixtures/policy/ours.pt, as `s2r run`)")
     e.add_argument("--seeds", default=DEFAULT_SEEDS, help=f"seeds A-B or a comma list (default {DEFAULT_SEEDS})")
-    e.add_argument("--episodes", type=int, default=None, help="use only the first N seeds")
-    e.add_argument("--max-steps", type=int, default=500, help="step limit per episode (default 500)")
+    e.add_argument("--episodes", type=at.positive_int(), default=None, help="use only the first N seeds")
+    e.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
     e.add_argument("--readout", choices=["inverse", "pusher", "action"], default=None,
                    help="action read-out (default: the variant's; 'pusher' on an ours checkpoint = ours-no-inv ablation)")
     e.add_argument("--sampler", choices=["ddim", "ddpm"], default=None)
-    e.add_argument("--denoise-steps", type=int, default=None, help="denoising steps (default: checkpoint config)")
-    e.add_argument("--temperature", type=float, default=None, help="initial-noise temperature")
-    e.add_argument("--action-steps", type=int, default=None,
+    e.add_argument("--denoise-steps", type=at.positive_int(), default=None, help="denoising steps (default: checkpoint config)")
+    e.add_argument("--temperature", type=at.nonneg_float(), default=None, help="initial-noise temperature")
+    e.add_argument("--action-steps", type=at.positive_int(), default=None,
                    help="actions executed per plan (default: the checkpoint's T_a, 4)")
     e.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     e.set_defaults(func=_eval)
 
     x = sub.add_parser("export", help="Write a slim copy of a checkpoint (EMA weights, config, normalisers).")
     x.add_argument("--checkpoint", required=True)
-    x.add_argument("--out", required=True)
+    x.add_argument("--out", required=True, type=at.output_file((".pt",), "checkpoint"))
     x.set_defaults(func=_export)
 
 
@@ -71,13 +76,7 @@ def _train(args: argparse.Namespace) -> int:
             t_over[key] = getattr(args, attr)
     p_over: dict[str, Any] = {}
     if args.down_dims:
-        from s2r.errors import S2RError
-
-        try:
-            dims = tuple(int(v) for v in args.down_dims.split(","))
-        except ValueError:
-            raise S2RError(f"--down-dims {args.down_dims!r}: expected comma-separated integers") from None
-        p_over["unet"] = UNetConfig(down_dims=dims)
+        p_over["unet"] = UNetConfig(down_dims=tuple(args.down_dims))
     if args.pusher_loss_weight is not None:
         p_over["pusher_loss_weight"] = args.pusher_loss_weight
     tr = train(args.data, args.variant, args.out, steps=args.steps, batch_size=args.batch, resume=args.resume,
@@ -94,9 +93,13 @@ def _eval(args: argparse.Namespace) -> int:
     from policy.diffusion.runtime import load_policy_from_checkpoint
     from policy.pushl.evaluate import parse_seed_range
 
+    from s2r.defaults import FIXTURES
+
     seeds = parse_seed_range(args.seeds)
     if args.episodes is not None:
-        seeds = seeds[: max(0, args.episodes)]
+        seeds = seeds[: args.episodes]
+    if args.checkpoint is None:
+        args.checkpoint = str(FIXTURES / "policy" / "ours.pt")  # the shipped default, as `s2r run`
     pol = load_policy_from_checkpoint(args.checkpoint, readout=args.readout, sampler=args.sampler,
                                       num_steps=args.denoise_steps, temperature=args.temperature,
                                       action_steps=args.action_steps)
@@ -116,7 +119,11 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from policy.diffusion.checkpoint import export_checkpoint
+    from s2r.argtypes import same_file
+    from s2r.errors import S2RError
 
+    if same_file(args.checkpoint, args.out):
+        raise S2RError(f"--out {args.out} is the --checkpoint itself; choose another output file")
     out = export_checkpoint(args.checkpoint, args.out)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
     return 0
