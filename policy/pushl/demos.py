@@ -40,6 +40,10 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+#: Stop with an error when this many episodes in a row gave no demonstration.
+GIVE_UP_AFTER = 100
+
+
 class _GiveUp(Exception):
     pass
 
@@ -65,7 +69,7 @@ def _episode(seed: int, max_steps: int) -> dict[str, Any] | None:
         r: EpisodeResult = run_episode(pol, seed=seed, max_steps=max_steps)
     except _GiveUp:
         return None
-    if not r.success:
+    if not r.success or r.steps < 1:  # an episode solved at reset teaches nothing (0 samples)
         return None
     T = r.steps
     states = r.states[:T]
@@ -160,6 +164,11 @@ def generate_demos(
                 bar.set_postfix(tried=attempted, ok=f"{len(results) / attempted:.0%}")
             if len(results) >= episodes:
                 break
+            if not results and attempted >= GIVE_UP_AFTER:
+                raise S2RError(
+                    f"pushl demos: the expert solved none of {attempted} episodes within --max-steps {max_steps}; "
+                    f"it needs a few hundred steps (default 500)"
+                )
     finally:
         if pool is not None:
             pool.terminate()

@@ -204,14 +204,18 @@ def load_named_init_states(path: str | os.PathLike) -> list[tuple[str, NDArray[n
     p = Path(path)
     data = load_json(p, "--init-states")
     out = []
-    if not isinstance(data, list):
-        raise S2RError(f"--init-states {p}: expected a JSON list of 8-number lists")
+    if not isinstance(data, list) or not data:
+        raise S2RError(f"--init-states {p}: expected a non-empty JSON list of 8-number lists"
+                       + (" (the list is empty)" if data == [] else ""))
     for i, s in enumerate(data):
         name = f"{p.name}[{i}]"
         if isinstance(s, dict):
             name = str(s.get("name", name))
             s = s.get("state")
-        arr = np.asarray(s, dtype=float) if isinstance(s, list) else None
+        try:
+            arr = np.asarray(s, dtype=float) if isinstance(s, list) else None
+        except (TypeError, ValueError):  # strings, ragged lists
+            arr = None
         if arr is None or arr.shape != (STATE_DIM,) or not np.all(np.isfinite(arr)):
             raise S2RError(
                 f"--init-states {p}: entry {i} must be [u0, v0, theta0, u1, v1, theta1, agent_u, agent_v]"

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.errors import S2RError
 from s2r.json_file import load_json
@@ -20,17 +21,18 @@ def register(subparsers: Any) -> None:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--seeds", help="seed range A-B inclusive or a comma list (default: 100000-100049)")
     src.add_argument("--init-states", help="JSON list of [u0, v0, theta0, u1, v1, theta1, agent_u, agent_v]")
-    p.add_argument("--episodes", type=int, help="use only the first N episodes")
-    p.add_argument("--max-steps", type=int, default=500, help="step limit per episode (default 500)")
+    p.add_argument("--episodes", type=at.positive_int(), help="use only the first N episodes")
+    p.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.set_defaults(func=_eval)
 
     p = sub.add_parser("demos", help="generate expert demonstrations (robomimic HDF5)")
-    p.add_argument("--episodes", type=int, required=True, help="number of successful demonstrations")
-    p.add_argument("--out", required=True, help="output .hdf5 file")
-    p.add_argument("--seed-start", type=int, default=1000, help="first seed (default 1000); test seeds are skipped")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    p.add_argument("--max-steps", type=int, default=500, help="step limit per episode (default 500)")
+    p.add_argument("--episodes", type=at.positive_int(), required=True, help="number of successful demonstrations")
+    p.add_argument("--out", required=True, type=at.output_file(), help="output .hdf5 file")
+    p.add_argument("--seed-start", type=at.seed, default=1000, help="first seed (default 1000); test seeds are skipped")
+    p.add_argument("--workers", type=at.int_in(1, 256, "a number of processes"), default=2,
+                   help="worker processes (default 2)")
+    p.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=_demos)
 
@@ -41,11 +43,12 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=_replay)
 
     p = sub.add_parser("render", help="write a video of an episode")
-    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--seed", type=at.seed, required=True)
     p.add_argument("--policy", default="expert", help="'expert' or a .pt checkpoint (default: expert)")
-    p.add_argument("--out", required=True, help="output .mp4")
-    p.add_argument("--max-steps", type=int, default=500)
-    p.add_argument("--size", type=int, default=384, help="frame size in pixels (default 384)")
+    p.add_argument("--out", required=True, type=at.output_file((".mp4",), "video (OpenCV mp4v)"), help="output .mp4")
+    p.add_argument("--max-steps", type=at.positive_int(), default=500)
+    p.add_argument("--size", type=at.int_in(16, 4096, "a frame size in pixels"), default=384,
+                   help="frame size in pixels (default 384)")
     p.set_defaults(func=_render)
 
 
@@ -96,11 +99,13 @@ def _demos(args: argparse.Namespace) -> int:
 
 
 def _parse_state(text: str) -> list[float]:
+    import math
+
     try:
         vals = [float(x) for x in text.replace(" ", "").split(",") if x]
     except ValueError:
         vals = []
-    if len(vals) != 8:
+    if len(vals) != 8 or not all(math.isfinite(v) for v in vals):
         raise S2RError(f"--init-state {text!r}: expected 8 comma-separated numbers u0,v0,theta0,u1,v1,theta1,agent_u,agent_v")
     return vals
 
@@ -113,9 +118,12 @@ def _replay(args: argparse.Namespace) -> int:
     state = _parse_state(args.init_state)
     p = Path(args.actions)
     actions = load_json(p, "--actions")
-    arr = np.asarray(actions, dtype=float) if isinstance(actions, list) else None
-    if arr is None or (arr.size and (arr.ndim != 2 or arr.shape[1] != 2)) or not np.all(np.isfinite(arr)):
-        raise S2RError(f"--actions {p}: expected a JSON list of [u, v] pairs")
+    try:
+        arr = np.asarray(actions, dtype=float) if isinstance(actions, list) else None
+    except (TypeError, ValueError):  # strings, ragged entries
+        arr = None
+    if arr is None or arr.size == 0 or arr.ndim != 2 or arr.shape[1] != 2 or not np.all(np.isfinite(arr)):
+        raise S2RError(f"--actions {p}: expected a non-empty JSON list of [u, v] pairs of finite numbers")
     env = PushLEnv()
     env.reset(state=state)
     states, rewards, success = [], [], []
