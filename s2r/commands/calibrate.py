@@ -7,26 +7,74 @@ import json
 import math
 from pathlib import Path
 
+from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json, to_jsonable
 from s2r.errors import ConfigError
 
 
-def _world_board(args: argparse.Namespace):
+def _board_placement_from_file(path: str, reference_view: int):
+    """``T_world_board`` from ``--world-board-file``: a YAML mapping with ``T_world_board``
+    (4x4), the ``truth.yaml`` of ``s2r synth calib`` (or its folder), or a bare 4x4 list."""
     import numpy as np
 
-    from transforms.rigid import make_T, rotation_about_z, validate_rigid
+    from s2r.yaml_file import load_yaml
+    from transforms.rigid import validate_rigid
 
-    if args.world_board_file:
-        from s2r.yaml_file import load_yaml
-
-        p = Path(args.world_board_file)
-        d = load_yaml(p, "--world-board-file")
-        T = d.get("T_world_board") if isinstance(d, dict) else d
-        return validate_rigid(np.asarray(T, float), name=f"{p}: T_world_board")
+    p = Path(path)
+    if p.is_dir():
+        if not (p / "truth.yaml").is_file():
+            raise ConfigError(f"--world-board-file {p}: a folder without truth.yaml; give a YAML file with "
+                              "T_world_board (4x4)")
+        p = p / "truth.yaml"
+    d = load_yaml(p, "--world-board-file")
+    T = None
+    if isinstance(d, dict):
+        T = d.get("T_world_board")
+        views = d.get("views")
+        if d.get("format") == "s2r.synth_calib" and isinstance(views, list):
+            # the truth of `s2r synth calib`: the reference view's board
+            if not 0 <= reference_view < len(views) or not isinstance(views[reference_view], dict):
+                raise ConfigError(f"--world-board-file {p}: no view {reference_view} (--reference-view); "
+                                  f"it has {len(views)} views")
+            T = views[reference_view].get("T_world_board")
+    elif isinstance(d, list):
+        T = d
+    if T is None:
+        raise ConfigError(f"--world-board-file {p}: expected a YAML mapping with T_world_board (4x4 matrix, metres) "
+                          "or the truth.yaml of `s2r synth calib`")
     try:
-        x, y, z, yaw = (float(v) for v in args.world_board.split(","))
-    except (ValueError, AttributeError):
-        raise ConfigError(f"--world-board '{args.world_board}': expected X,Y,Z,YAW_DEG (metres, degrees)") from None
+        A = np.asarray(T, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--world-board-file {p}: T_world_board is not a numeric 4x4 matrix") from None
+    return validate_rigid(A, name=f"--world-board-file {p}: T_world_board")
+
+
+def _world_board(args: argparse.Namespace):
+    """The reference board's placement in world: ``--world-board``, ``--world-board-file``, the
+    truth.yaml of synthetic captures, or (with a warning) the default 0,0,0,0."""
+    import sys
+
+    import numpy as np
+
+    from transforms.rigid import make_T, rotation_about_z
+
+    if args.world_board is not None and args.world_board_file:
+        raise ConfigError("give --world-board or --world-board-file, not both")
+    if args.world_board_file:
+        return _board_placement_from_file(args.world_board_file, args.reference_view)
+    if args.world_board is None:
+        truth = Path(args.captures) / "truth.yaml"
+        if truth.is_file() and not (Path(args.captures) / "capture.yaml").is_file():
+            T = _board_placement_from_file(str(truth), args.reference_view)
+            print(f"calibrate extrinsics: board placement of view {args.reference_view} read from {truth} "
+                  "(synthetic captures; --world-board overrides it)", file=sys.stderr)
+            return T
+        print("s2r: warning: no --world-board given: assuming the reference board lies face up with its "
+              "square-0 corner at the world origin and its x axis along world x (--world-board=0,0,0,0); "
+              "cameras are placed relative to that", file=sys.stderr)
+        x, y, z, yaw = 0.0, 0.0, 0.0, 0.0
+    else:
+        x, y, z, yaw = args.world_board
     return make_T(rotation_about_z(math.radians(yaw)) @ np.diag([1.0, -1.0, -1.0]), [x, y, z])
 
 
@@ -125,6 +173,7 @@ def _extrinsics(args: argparse.Namespace) -> int:
     from s2r.atomic import write_text_atomic
     from transforms.rig import load_rig, save_rig
 
+    T_world_board = _world_board(args)  # before any work: a bad placement is refused at once
     cap = load_capture(args.captures)
     spec_text = args.board or cap.board_spec
     if not spec_text:
@@ -135,7 +184,7 @@ def _extrinsics(args: argparse.Namespace) -> int:
     if base is not None and not args.rig_intrinsics_unknown:
         intr = {n: (c.K, c.dist) for n, c in base.cameras.items() if n in cap.cameras}
     intr.update(_load_intrinsics_args(args.intrinsics))
-    cfg = RigCalibConfig(spec, _world_board(args), args.reference_view, intr, free_intrinsics=args.free_intrinsics,
+    cfg = RigCalibConfig(spec, T_world_board, args.reference_view, intr, free_intrinsics=args.free_intrinsics,
                          extrinsics=ExtrinsicsConfig(loss=args.loss), progress=not args.json)
     rig, report, text = calibrate_rig(cap, cfg, base)
     if args.out:
@@ -215,8 +264,8 @@ def register(subparsers) -> None:
     p.add_argument("--realsense", help="JSON of pyrealsense2 intrinsics (width height ppx ppy fx fy model coeffs)")
     p.add_argument("--dist-model", default="k1k2p1p2", choices=["none", "k1", "k1k2", "k1k2p1p2", "full"])
     p.add_argument("--fix-aspect", action="store_true", help="estimate one focal length (fx = fy)")
-    p.add_argument("--reject-k", type=float, default=3.0, help="drop views with RMS > K x median (default 3)")
-    p.add_argument("--out", help="write the result (JSON, or --format ros|opencv YAML)")
+    p.add_argument("--reject-k", type=at.positive_float(), default=3.0, help="drop views with RMS > K x median (default 3)")
+    p.add_argument("--out", type=at.output_file(), help="write the result (JSON, or --format ros|opencv YAML)")
     p.add_argument("--format", default="json", choices=["json", "ros", "opencv"])
     p.add_argument("--json", action="store_true", help="print JSON (fx, fy, cx, cy, dist, rms_px, views_used, ...)")
     p.set_defaults(func=_intrinsics)
@@ -224,26 +273,31 @@ def register(subparsers) -> None:
     p = sub.add_parser("extrinsics", help="all cameras in world by bundle adjustment (+ depth check, robot base)")
     p.add_argument("--captures", required=True, help="capture folder (<camera>/<view>.png or capture.yaml)")
     p.add_argument("--board", help=board_help + " (default: the capture's manifest)")
-    p.add_argument("--world-board", default="0,0,0,0",
+    p.add_argument("--world-board", default=None, type=at.float_list(4, "numbers X,Y,Z,YAW_DEG (metres, degrees)"),
                    help="reference board (face up on the table) X,Y,Z,YAW_DEG: position of its frame origin (corner of "
-                        "square 0) in world, metres; yaw of board x about world z, degrees (default 0,0,0,0); write --world-board=-0.1,... for negative values")
-    p.add_argument("--world-board-file", help="YAML with T_world_board (4x4) of the reference view instead")
-    p.add_argument("--reference-view", type=int, default=0, help="index of the view with the board at the known placement")
+                        "square 0) in world, metres; yaw of board x about world z, degrees (default: the truth.yaml "
+                        "of synthetic captures, else 0,0,0,0 with a warning); negative values as they are: "
+                        "--world-board -0.1,0.2,0,90")
+    p.add_argument("--world-board-file",
+                   help="YAML with T_world_board (4x4) of the reference view instead, e.g. the truth.yaml of "
+                        "`s2r synth calib`")
+    p.add_argument("--reference-view", type=at.nonneg_int(), default=0,
+                   help="index of the view with the board at the known placement")
     p.add_argument("--rig", help="rig file with known intrinsics, depth scales, robot/sim keys to keep")
     p.add_argument("--rig-intrinsics-unknown", action="store_true", help="ignore the intrinsics of --rig")
     p.add_argument("--intrinsics", nargs="*", default=[], metavar="CAM=FILE",
                    help="known intrinsics per camera (ROS camera_info / OpenCV YAML / JSON from `calibrate intrinsics`)")
     p.add_argument("--free-intrinsics", action="store_true", help="refine fx fy cx cy in the bundle adjustment")
     p.add_argument("--loss", default="soft_l1", choices=["linear", "soft_l1", "huber", "cauchy"])
-    p.add_argument("--out", help="write the calibrated rig YAML (SPEC section 5)")
-    p.add_argument("--report", help="write the report JSON (and a .txt beside it)")
+    p.add_argument("--out", type=at.output_file(), help="write the calibrated rig YAML (SPEC section 5)")
+    p.add_argument("--report", type=at.output_file(), help="write the report JSON (and a .txt beside it)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_extrinsics)
 
     p = sub.add_parser("export", help="write each camera of a rig as ROS camera_info or OpenCV YAML")
     p.add_argument("--rig", required=True)
     p.add_argument("--format", default="ros", choices=["ros", "opencv"])
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, type=at.output_dir, help="output folder")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_export)
 
@@ -251,6 +305,6 @@ def register(subparsers) -> None:
     p.add_argument("files", nargs="+", metavar="CAM=FILE")
     p.add_argument("--format", default="ros", choices=["ros", "opencv", "realsense"])
     p.add_argument("--rig", help="rig to update (extrinsics and other keys kept)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, type=at.output_file())
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_import)

@@ -101,7 +101,46 @@ def write_calib_dataset(
     Returns a summary ``{"views": n_written, "images": n, "out": dir, "corners_in_view": {...}}``.
     ``mount`` = ``"free"`` (board alone, no robot) or ``"tool0"`` (held by the arm; poses the
     arm cannot reach are skipped).
+
+    The folder is built under a temporary name beside ``out_dir`` and renamed onto it when
+    complete, so an interrupted run leaves no partial dataset that a calibration would take
+    for a whole one. An existing ``out_dir`` is replaced only if it is empty or an earlier
+    output of this function (it holds a ``truth.yaml``).
     """
+    import shutil
+    import tempfile
+
+    from s2r.errors import ConfigError
+
+    final = Path(out_dir)
+    if final.exists() and not final.is_dir():
+        raise ConfigError(f"--out {final}: exists and is not a folder")
+    if final.is_dir() and any(final.iterdir()) and not (final / "truth.yaml").is_file():
+        raise ConfigError(f"--out {final}: the folder exists and is not an `s2r synth calib` output "
+                          "(no truth.yaml); choose a new or empty folder")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    out = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    try:
+        summary = _write_calib_dataset(out, views, seed, board_spec, mount, progress)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(out, 0o777 & ~umask)
+        if final.exists():
+            old = final.with_name(f".{final.name}.old-{os.getpid()}")
+            os.rename(final, old)
+            os.rename(out, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(out, final)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    summary["out"] = str(final)
+    return summary
+
+
+def _write_calib_dataset(out: Path, views: int, seed: int, board_spec: str | None, mount: str,
+                         progress: bool) -> dict[str, Any]:
     import cv2
     import yaml
     from tqdm import tqdm
@@ -119,8 +158,6 @@ def write_calib_dataset(
     cfg = SceneConfig(robot=held, board=bc)
     scene = SynthScene(cfg)
     scene.hide_blocks()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     centre = bspec.outline().mean(axis=0)
     if held:
         poses = board_view_poses(rng, views * 6, centre, xy_range_m=0.08, z_range_m=(0.18, 0.30), lying_first=False,
@@ -173,6 +210,10 @@ def write_calib_dataset(
                            "y along squares y, z into the printed face (face = plane z=0)"},
         "cameras": {n: c.to_dict() for n, c in rig.cameras.items()},
         "robot": {"T_world_base": as_matrix_list(rig.T_world_base), "tcp_offset_m": rig.tcp_offset_m},
+        # the placement of the reference view's board: what `calibrate extrinsics` needs to put the
+        # rig in world (`--world-board-file` reads it; without a placement flag it is used directly)
+        "reference_view": 0,
+        "T_world_board": [list(row) for row in recs[0]["T_world_board"]] if recs else None,
         "views": recs,
     }
     if held and scene.T_tool0_board is not None:
@@ -194,6 +235,8 @@ def load_calib_truth(path: str | os.PathLike) -> dict[str, Any]:
     doc = load_yaml(p, "calibration truth")
     if not isinstance(doc, dict) or doc.get("format") != CALIB_FORMAT:
         raise ConfigError(f"{p}: field 'format' is {doc.get('format') if isinstance(doc, dict) else None!r}, expected '{CALIB_FORMAT}'")
+    if doc.get("T_world_board") is not None:
+        doc["T_world_board"] = np.asarray(doc["T_world_board"], dtype=float)
     for v in doc.get("views", []):
         v["T_world_board"] = np.asarray(v["T_world_board"], dtype=float)
         if "T_base_tool0" in v:
