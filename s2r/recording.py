@@ -206,9 +206,13 @@ class RecordingWriter(AtomicH5Writer):
                 )
         i = self._n
         g = self._f["cameras"]
+        ts = {name: float(stamp[name]) if isinstance(stamp, Mapping) else float(stamp) for name in self.cameras}
+        for name, t in ts.items():
+            if not np.isfinite(t):
+                raise ConfigError(f"{self.path}: camera '{name}' stamp of frame {i} is {t}; expected finite seconds")
         for name in self.cameras:
             cg = g[name]
-            t = float(stamp[name]) if isinstance(stamp, Mapping) else float(stamp)
+            t = ts[name]
             for key, arr in (("color", color[name]), ("depth", depth[name])):
                 ds = cg[key]
                 ds.resize(i + 1, axis=0)
@@ -354,6 +358,12 @@ class RecordingReader:
                     n = int(ds.shape[0])
                 elif ds.shape[0] != n:
                     raise self._err(dwhere, f"has {ds.shape[0]} frames but '{where}/color' has {n}")
+                if key == "stamp":
+                    st = np.asarray(ds[()], dtype=np.float64)
+                    bad = np.flatnonzero(~np.isfinite(st))
+                    if bad.size:
+                        raise self._err(dwhere, f"holds NaN or inf stamps ({bad.size}, first at frame {int(bad[0])}); "
+                                        "expected finite seconds")
             self.cameras[name] = cam
             n_by_cam[name] = int(n or 0)
         counts = set(n_by_cam.values())

@@ -9,6 +9,7 @@ import argparse
 import sys
 from typing import Any
 
+from s2r import argtypes as at
 from s2r.commands._util import print_json
 
 
@@ -22,15 +23,16 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("recording", help="recording file (.h5, SPEC 4)")
     p.add_argument("--rig", default=None, help="rig YAML (default: the recording's T_world_cam attributes)")
-    p.add_argument("--out", required=True, help="poses file to write (.h5)")
-    p.add_argument("--rrd", default=None, help="also write a rerun recording (.rrd)")
+    p.add_argument("--out", required=True, type=at.output_file(), help="poses file to write (.h5)")
+    p.add_argument("--rrd", default=None, type=at.output_file((".rrd",), "rerun recording"),
+                   help="also write a rerun recording (.rrd)")
     p.add_argument("--config", default=None, help="perception config YAML (its 'perception' key; default: the rig's)")
     p.add_argument("--registration", choices=("planar", "open3d", "kiss"), default=None,
                    help="tracking registration (default planar 4-DoF point-to-plane)")
     p.add_argument("--skip-camera", action="append", default=[], metavar="NAME",
                    help="ignore this camera (repeatable)")
-    p.add_argument("--start", type=int, default=0, help="first frame (default 0)")
-    p.add_argument("--stop", type=int, default=None, help="stop before this frame (default: all)")
+    p.add_argument("--start", type=at.nonneg_int(), default=0, help="first frame (default 0)")
+    p.add_argument("--stop", type=at.positive_int(), default=None, help="stop before this frame (default: all)")
     p.add_argument("--json", action="store_true", help="print metrics as JSON on stdout")
     p.set_defaults(func=cmd_estimate)
 
@@ -43,13 +45,20 @@ def register(subparsers: Any) -> None:
     )
     c.add_argument("--recording", required=True, help="recording file (.h5)")
     c.add_argument("--rig", default=None, help="rig YAML (optional; restricts to workspace pixels)")
-    c.add_argument("--frame", type=int, default=0, help="frame index (default 0)")
-    c.add_argument("--coverage", type=float, default=0.98, help="fraction of seed pixels the window holds (default 0.98)")
+    c.add_argument("--frame", type=at.nonneg_int(), default=0, help="frame index (default 0)")
+    c.add_argument("--coverage", type=at.float_in(0.0, 1.0, lo_open=True), default=0.98, help="fraction of seed pixels the window holds (default 0.98)")
     c.add_argument("--json", action="store_true", help="print JSON instead of YAML")
     c.set_defaults(func=cmd_colors)
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
+    from s2r.errors import S2RError
+
+    for opt, path in (("--out", args.out), ("--rrd", args.rrd)):
+        if path is not None and at.same_file(path, args.recording):
+            raise S2RError(f"{opt} {path} is the recording itself; choose another output file")
+    if args.rrd is not None and at.same_file(args.rrd, args.out):
+        raise S2RError(f"--rrd {args.rrd} and --out name the same file")
     from perception.offline import estimate_recording
 
     m = estimate_recording(

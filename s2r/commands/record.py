@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 
+from s2r import argtypes as at
 from s2r.commands._util import print_json
 
 
@@ -19,8 +20,10 @@ def _record(args: argparse.Namespace) -> int:
 
     if args.frames < 1:
         raise S2RError(f"--frames must be at least 1, got {args.frames}")
-    if args.fps <= 0:
+    if not args.fps > 0:
         raise S2RError(f"--fps must be positive, got {args.fps}")
+    if args.input and at.same_file(args.input, args.out):
+        raise S2RError(f"--out {args.out} is the --input recording itself; choose another output file")
     rig = load_rig(args.rig) if args.rig else None
     truth = None
     if args.source == "synthetic":
@@ -80,12 +83,14 @@ def _record(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("record", help="capture a recording from cameras (synthetic, RealSense, or another recording)")
     p.add_argument("--source", choices=["synthetic", "realsense", "playback"], default="synthetic")
-    p.add_argument("--out", required=True, help="output recording (HDF5, SPEC section 4); written atomically")
-    p.add_argument("--frames", type=int, default=10)
-    p.add_argument("--fps", type=float, default=10.0, help="capture rate for RealSense (frames per second)")
+    p.add_argument("--out", required=True, type=at.output_file(),
+                   help="output recording (HDF5, SPEC section 4); written atomically")
+    p.add_argument("--frames", type=at.positive_int(), default=10)
+    p.add_argument("--fps", type=at.positive_float("frames per second"), default=10.0,
+                   help="capture rate for RealSense (frames per second)")
     p.add_argument("--rig", default=None, help="rig file: its T_world_cam are stored with the cameras")
     p.add_argument("--serials", default=None, help="RealSense: cam0=SERIAL,cam1=SERIAL,...")
     p.add_argument("--input", default=None, help="playback: the recording to copy frames from")
-    p.add_argument("--seed", type=int, default=100000, help="synthetic: Push-L reset seed of the scene")
+    p.add_argument("--seed", type=at.seed, default=100000, help="synthetic: Push-L reset seed of the scene")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_record)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 
 
@@ -40,7 +41,7 @@ def _rig(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     board = parse_board_spec(args.board) if args.board else None
-    frames = [int(v) for v in args.frames.split(",")] if args.frames else None
+    frames = args.frames
     with RecordingReader(args.recording) as reader:
         report = verify_rig(rig, reader, board, frames, plane_tol_mm=args.tol_mm, board_tol_mm=args.tol_mm)
     if args.json:
@@ -61,7 +62,8 @@ def register(subparsers) -> None:
     p.add_argument("--rig", required=True, help="calibrated rig YAML")
     p.add_argument("--recording", required=True, help="recording HDF5 (SPEC section 4)")
     p.add_argument("--board", help="board spec, to also check a visible board (e.g. charuco:7x5:0.04:0.03:DICT_5X5_100)")
-    p.add_argument("--frames", help="comma-separated frame indices (default: first, middle, last)")
-    p.add_argument("--tol-mm", type=float, default=3.0, help="tolerance per camera in mm (default 3)")
+    p.add_argument("--frames", type=at.int_list(0, None, "frame indices"),
+                   help="comma-separated frame indices (default: first, middle, last)")
+    p.add_argument("--tol-mm", type=at.positive_float("mm"), default=3.0, help="tolerance per camera in mm (default 3)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_rig)
