@@ -102,8 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             parser = build_parser()
             args = parser.parse_args(argv)
-        except SystemExit as exc:  # argparse: --help, --version, or a bad argument (already printed)
-            return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+        except SystemExit as exc:  # argparse: a bad argument (already printed as one line) -> 2
+            if exc.code in (0, None):  # --help, --version
+                raise
+            return exc.code if isinstance(exc.code, int) else 2
         func = getattr(args, "func", None)
         if func is None:
             # a group without a subcommand: show that group's help

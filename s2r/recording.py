@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from s2r.atomic import AtomicH5Writer
 from s2r.errors import ConfigError
 from transforms.rig import CameraModel, Rig
-from transforms.rigid import rigid_problem
+from transforms.rigid import rigid_problem, rigid_reason
 
 RECORDING_FORMAT = "s2r.recording"
 RECORDING_VERSION = 1
@@ -426,7 +426,7 @@ class RecordingReader:
                 raise self._err(f"attribute '{where}.T_world_cam'", f"has shape {T.shape}, expected (4, 4)")
             problem = rigid_problem(T, tol=1e-5)
             if problem is not None:
-                raise self._err(f"attribute '{where}.T_world_cam'", f"not a rigid transform: it {problem}")
+                raise self._err(f"attribute '{where}.T_world_cam'", f"not a rigid transform: {rigid_reason(problem)}")
         return CameraModel(name, W, H, K, dist, ds, T)
 
     # -- access ------------------------------------------------------------------------------

@@ -59,11 +59,11 @@ def _broken(rig_doc, edit):
         (lambda d: d["cameras"]["cam3"].__setitem__("K", [[615, 0, 320], [0, 615, 240]]), r"cam3'\.K: has shape \(2, 3\)"),
         (
             lambda d: d["cameras"]["cam0"].__setitem__("T_world_cam", np.diag([1.0, 1.0, -1.0, 1.0]).tolist()),
-            r"cam0'\.T_world_cam: not a rigid transform: it rotation has det = -1",
+            r"cam0'\.T_world_cam: not a rigid transform: its rotation has det = -1",
         ),
         (
             lambda d: d["cameras"]["cam0"].__setitem__("T_world_cam", np.diag([1.0, 1.1, 1.0, 1.0]).tolist()),
-            r"cam0'\.T_world_cam: not a rigid transform: it rotation is not orthonormal",
+            r"cam0'\.T_world_cam: not a rigid transform: its rotation is not orthonormal",
         ),
         (lambda d: d["cameras"]["cam0"].__setitem__("dist", [0.1, 0.2]), r"cam0'\.dist: expected 5 coefficients"),
         (lambda d: d["cameras"]["cam0"].__setitem__("depth_scale", -1), r"cam0'\.depth_scale: must be positive"),

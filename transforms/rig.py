@@ -29,9 +29,12 @@ from numpy.typing import NDArray
 
 from s2r.atomic import write_text_atomic
 from s2r.errors import ConfigError
-from transforms.rigid import as_matrix_list, rigid_problem
+from transforms.rigid import as_matrix_list, rigid_problem, rigid_reason
 from transforms.sim_mapping import SimMapping
 from s2r.yaml_file import load_yaml
+
+#: Largest pusher-tip offset along tool z accepted (m).
+TCP_OFFSET_MAX_M = 0.5
 
 RIG_FORMAT = "s2r.rig"
 RIG_VERSION = 1
@@ -148,7 +151,7 @@ def _rigid(value: Any, where: str) -> NDArray[np.float64]:
     A = _matrix(value, (4, 4), where)
     problem = rigid_problem(A, tol=1e-5)
     if problem is not None:
-        raise ConfigError(f"{where}: not a rigid transform: it {problem}")
+        raise ConfigError(f"{where}: not a rigid transform: {rigid_reason(problem)}")
     return A
 
 
@@ -213,6 +216,9 @@ def rig_from_dict(d: Any, source: str = "<memory>", require_extrinsics: bool = T
         tcp = float(robot.get("tcp_offset_m", 0.12))
     except (TypeError, ValueError):
         raise ConfigError(f"{source}: robot.tcp_offset_m must be metres") from None
+    if not (math.isfinite(tcp) and 0.0 < tcp <= TCP_OFFSET_MAX_M):
+        raise ConfigError(f"{source}: robot.tcp_offset_m must be in (0, {TCP_OFFSET_MAX_M}] m (the pusher tip's "
+                          f"offset along tool z, beyond the flange), got {tcp}")
     mapping = SimMapping.from_dict(d.get("sim_mapping"), where=f"{source}: sim_mapping")
     ws = d.get("workspace")
     workspace = WorkspaceBox()

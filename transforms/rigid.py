@@ -61,6 +61,11 @@ def rigid_problem(T: ArrayLike, tol: float = RIGID_TOL) -> str | None:
     return None
 
 
+def rigid_reason(problem: str) -> str:
+    """A :func:`rigid_problem` answer as a clause: "it has shape ...", "its rotation is ..."."""
+    return f"its {problem}" if problem.startswith(("rotation", "last row")) else f"it {problem}"
+
+
 def is_rigid(T: ArrayLike, tol: float = RIGID_TOL) -> bool:
     """True if ``T`` is a valid rigid transform (see :func:`rigid_problem`)."""
     return rigid_problem(T, tol) is None

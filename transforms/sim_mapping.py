@@ -56,6 +56,12 @@ class SimMapping:
             )
         if not math.isfinite(self.rotation):
             raise ConfigError(f"sim mapping: rotation must be finite radians, got {self.rotation!r}")
+        if not (isinstance(self.push_height, (int, float)) and math.isfinite(self.push_height)):
+            raise ConfigError(f"sim mapping: push_height must be finite metres above the table, got {self.push_height!r}")
+        for key in ("sim_origin", "offset_xy"):
+            v = getattr(self, key)
+            if len(v) != 2 or not all(math.isfinite(float(x)) for x in v):
+                raise ConfigError(f"sim mapping: {key} must be 2 finite numbers, got {list(v)!r}")
 
     # --- construction -------------------------------------------------------------------
     @classmethod
@@ -105,7 +111,12 @@ class SimMapping:
         if unknown:
             # readers ignore keys they do not know (SPEC 5) -- nothing to do
             pass
-        return cls(**kwargs)
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:  # name the file and key, not just "sim mapping"
+            msg = str(exc)
+            raise ConfigError(f"{where}.{msg[len('sim mapping: '):]}" if msg.startswith("sim mapping: ")
+                              else f"{where}: {msg}") from None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for YAML / JSON."""
