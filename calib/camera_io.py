@@ -22,6 +22,20 @@ from transforms.rig import CameraModel
 from s2r.yaml_file import load_yaml
 
 
+def _validated(cam: CameraModel, where: str) -> CameraModel:
+    """The camera checked as a rig entry would be (finite positive fx/fy, finite dist, sizes,
+    rigid T_world_cam); errors name ``where`` (the file) and the field."""
+    from transforms.rig import camera_from_dict
+
+    d = cam.to_dict()
+    d["K"] = np.asarray(cam.K, dtype=float).tolist()
+    d["dist"] = np.asarray(cam.dist, dtype=float).reshape(-1).tolist()
+    out = camera_from_dict(cam.name, d, where)
+    if not np.all(np.isfinite(out.dist)):
+        raise ConfigError(f"{where}.dist: contains NaN or inf")
+    return out
+
+
 def _mat(rows: int, cols: int, data: list[float]) -> dict:
     return {"rows": rows, "cols": cols, "data": [float(v) for v in data]}
 
@@ -64,8 +78,12 @@ def load_ros_camera_info(path: str | os.PathLike, name: str | None = None) -> Ca
                               "(expected plumb_bob: k1 k2 p1 p2 k3)")
     dist5 = np.zeros(5)
     dist5[: min(5, dist.size)] = dist[:5]
-    return CameraModel(name or str(d.get("camera_name") or p.stem), int(d["image_width"]), int(d["image_height"]),
-                       K, dist5)
+    try:
+        w, h = int(d["image_width"]), int(d["image_height"])
+    except (TypeError, ValueError):
+        raise ConfigError(f"{p}: image_width and image_height must be integers, got "
+                          f"{d['image_width']!r} x {d['image_height']!r}") from None
+    return _validated(CameraModel(name or str(d.get("camera_name") or p.stem), w, h, K, dist5), str(p))
 
 
 def save_opencv_yaml(cam: CameraModel, path: str | os.PathLike) -> None:
@@ -90,6 +108,13 @@ def load_opencv_yaml(path: str | os.PathLike, name: str | None = None) -> Camera
     if not p.is_file():
         raise ConfigError(f"{p}: OpenCV calibration file does not exist")
     try:
+        head = p.read_bytes()[:64].lstrip()
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot be read ({exc.strerror})") from None
+    if not (head.startswith(b"%YAML") or head.startswith(b"<?xml") or head.startswith(b"{")):
+        raise ConfigError(f"{p}: not an OpenCV FileStorage file (expected it to start with %YAML:1.0); "
+                          "a ROS camera_info file needs --format ros")
+    try:
         fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
     except cv2.error:
         raise ConfigError(f"{p}: not an OpenCV FileStorage file") from None
@@ -112,6 +137,9 @@ def load_opencv_yaml(path: str | os.PathLike, name: str | None = None) -> Camera
         T = fs.getNode("T_world_cam").mat()
         nm = fs.getNode("camera_name")
         cname = name or (nm.string() if not nm.empty() and nm.string() else p.stem)
+    except cv2.error as exc:
+        raise ConfigError(f"{p}: malformed OpenCV FileStorage file ({' '.join(str(exc).split())[:200]})") from None
     finally:
         fs.release()
-    return CameraModel(cname, w, h, np.asarray(K, float), dist, ds, None if T is None else np.asarray(T, float))
+    return _validated(CameraModel(cname, w, h, np.asarray(K, float), dist, ds,
+                                  None if T is None else np.asarray(T, float)), str(p))

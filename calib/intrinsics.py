@@ -301,6 +301,8 @@ def intrinsics_from_realsense(d: dict[str, Any], source: str = "<realsense>") ->
         raise ConfigError(f"{source}: width/height must be integers, fx/fy/ppx/ppy numbers, coeffs 5 numbers") from None
     if coeffs.size != 5:
         raise ConfigError(f"{source}: coeffs must have 5 values (k1 k2 p1 p2 k3), got {coeffs.size}")
+    if not np.all(np.isfinite(coeffs)):
+        raise ConfigError(f"{source}: coeffs contain NaN or inf")
     if not (fx > 0 and fy > 0 and 0 < cx < w and 0 < cy < h):
         raise ConfigError(f"{source}: implausible intrinsics fx={fx} fy={fy} ppx={cx} ppy={cy} for {w}x{h}")
     model = str(d.get("model", "brown_conrady")).lower().replace("distortion.", "")
