@@ -144,12 +144,20 @@ def run(n: int, seed: int) -> list[dict]:
     return rows
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=500, help="number of targets")
-    ap.add_argument("--seed", type=int, default=0)
+def main(argv: list[str] | None = None) -> int:
+    from s2r import argtypes as at
+    from s2r.cli import S2RArgumentParser
+
+    ap = S2RArgumentParser(prog="benchmarks/ik.py", description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=at.int_in(1, 1_000_000, "a number of targets"), default=500, help="number of targets")
+    ap.add_argument("--seed", type=at.seed, default=0)
     ap.add_argument("--json", action="store_true")
-    args = ap.parse_args()
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            raise
+        return 2
     rows = run(args.n, args.seed)
     if args.json:
         print_json({"n": args.n, "results": rows})
