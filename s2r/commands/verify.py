@@ -43,6 +43,12 @@ def _rig(args: argparse.Namespace) -> int:
     board = parse_board_spec(args.board) if args.board else None
     frames = args.frames
     with RecordingReader(args.recording) as reader:
+        bad = [i for i in frames or [] if i >= len(reader)]
+        if bad:
+            from s2r.errors import S2RError
+
+            raise S2RError(f"--frames {','.join(map(str, bad))}: out of range; {args.recording} has {len(reader)} "
+                           f"frames (0 to {len(reader) - 1})")
         report = verify_rig(rig, reader, board, frames, plane_tol_mm=args.tol_mm, board_tol_mm=args.tol_mm)
     if args.json:
         print_json({"rig": str(args.rig), "recording": str(args.recording)} | report.to_dict())
