@@ -168,14 +168,14 @@ def estimate_recording(
         lat: list[float] = []
         failed = 0
         viz = None
-        if rrd is not None:
-            from perception.viz import RerunLogger
-
-            viz = RerunLogger(rrd, rig)
         attrs = {"recording": str(rec_p), "rig": str(rig.source), "registration": cfg.registration,
                  "cameras": ",".join(cams)}
         bar = tqdm(idx, desc="estimate", unit="frame", file=sys.stderr, disable=not progress)
         try:
+            if rrd is not None:  # inside the try: an interruption right here still removes its temporary
+                from perception.viz import RerunLogger
+
+                viz = RerunLogger(rrd, rig)
             with PosesWriter(out_p, cfg.blocks, attrs) as w:
                 for i in bar:
                     try:

@@ -41,15 +41,26 @@ class RerunLogger:
                  jpeg_quality: int = 75) -> None:
         import rerun as rr
 
-        from perception.cloud import CameraGeometry
-        from perception.models import block_model
-
         self.rr = rr
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.name}.tmp")
+        self._closed = True  # until the set-up below is done, abort() only removes the temporary
         self.rec = rr.RecordingStream("s2r_estimate")
-        self.rec.save(str(self._tmp))
+        try:
+            self.rec.save(str(self._tmp))
+            self._setup(rig, cloud_voxel_m, depth, jpeg_quality)
+        except BaseException:
+            self._closed = False
+            self.abort()
+            raise
+        self._closed = False
+
+    def _setup(self, rig: Rig, cloud_voxel_m: float, depth: bool, jpeg_quality: int) -> None:
+        rr = self.rr
+        from perception.cloud import CameraGeometry
+        from perception.models import block_model
+
         self.rig = rig
         self.cloud_voxel_m = cloud_voxel_m
         self.depth = depth
@@ -66,7 +77,6 @@ class RerunLogger:
             m = block_model(b, rig.sim_mapping.scale)
             rec.log(f"world/blocks/{b}/mesh", rr.Mesh3D(vertex_positions=m.mesh_vertices, triangle_indices=m.mesh_faces,
                                                          albedo_factor=(*spec.color_rgb, 200)), static=True)
-        self._closed = False
 
     def log_frame(self, index: int, stamp: float, frame: Any, estimates: Mapping[str, Any], estimator: Any = None) -> None:
         """Log one frame: images, fused cloud, block poses, keypoints, quality."""

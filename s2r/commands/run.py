@@ -65,14 +65,14 @@ def _run(args: argparse.Namespace) -> int:
     print(f"[s2r run] building the synthetic table (MuJoCo, 4 cameras) and loading policy {cfg.policy}", file=sys.stderr)
     session = SyntheticSession(cfg)
     logger = None
-    if args.rrd:
-        from s2r.loop.rerun_log import LoopRerunLogger
-
-        logger = LoopRerunLogger(args.rrd, session.rig)
     results = []
     t0 = time.perf_counter()
     stopped = True
     try:
+        if args.rrd:
+            from s2r.loop.rerun_log import LoopRerunLogger
+
+            logger = LoopRerunLogger(args.rrd, session.rig)
         for name, state in episodes:
             bar = tqdm(total=cfg.max_steps, desc=f"episode {name}", unit="step", file=sys.stderr, leave=False)
 
