@@ -41,15 +41,26 @@ class RerunLogger:
                  jpeg_quality: int = 75) -> None:
         import rerun as rr
 
-        from perception.cloud import CameraGeometry
-        from perception.models import block_model
-
         self.rr = rr
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.name}.tmp")
+        self._closed = True  # until the set-up below is done, abort() only removes the temporary
         self.rec = rr.RecordingStream("s2r_estimate")
-        self.rec.save(str(self._tmp))
+        try:
+            self.rec.save(str(self._tmp))
+            self._setup(rig, cloud_voxel_m, depth, jpeg_quality)
+        except BaseException:
+            self._closed = False
+            self.abort()
+            raise
+        self._closed = False
+
+    def _setup(self, rig: Rig, cloud_voxel_m: float, depth: bool, jpeg_quality: int) -> None:
+        rr = self.rr
+        from perception.cloud import CameraGeometry
+        from perception.models import block_model
+
         self.rig = rig
         self.cloud_voxel_m = cloud_voxel_m
         self.depth = depth
@@ -66,7 +77,6 @@ class RerunLogger:
             m = block_model(b, rig.sim_mapping.scale)
             rec.log(f"world/blocks/{b}/mesh", rr.Mesh3D(vertex_positions=m.mesh_vertices, triangle_indices=m.mesh_faces,
                                                          albedo_factor=(*spec.color_rgb, 200)), static=True)
-        self._closed = False
 
     def log_frame(self, index: int, stamp: float, frame: Any, estimates: Mapping[str, Any], estimator: Any = None) -> None:
         """Log one frame: images, fused cloud, block poses, keypoints, quality."""
@@ -105,11 +115,15 @@ class RerunLogger:
             if np.isfinite(e.rmse):
                 rec.log(f"quality/{b}/rmse_mm", rr.Scalars(float(e.rmse) * 1e3))
 
-    def close(self) -> Path:
-        """Flush and rename the .rrd onto its target."""
+    def close(self, note: str | None = None) -> Path:
+        """Flush and rename the .rrd onto its target. ``note``: one text line logged last
+        (e.g. that the run was stopped early), so a cut-short recording says so."""
         if self._closed:
             return self.path
         self._closed = True
+        if note:
+            with contextlib.suppress(Exception):
+                self.rec.log("log/status", self.rr.TextLog(note, level="WARN"), static=True)
         self.rec.flush()
         self.rec.disconnect()
         os.replace(self._tmp, self.path)

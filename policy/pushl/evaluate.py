@@ -168,16 +168,26 @@ def run_episode(
 
 def parse_seed_range(text: str) -> list[int]:
     """``"A-B"`` (inclusive) or ``"A,B,C"`` -> list of seeds."""
+    from s2r.argtypes import SEED_MAX
+
     try:
         if "-" in text.strip().lstrip("-"):
             a, b = text.split("-", 1)
             lo, hi = int(a), int(b)
             if hi < lo:
                 raise ValueError
-            return list(range(lo, hi + 1))
-        return [int(s) for s in text.split(",") if s.strip()]
+            seeds = list(range(lo, hi + 1)) if hi - lo < 10_000_000 else None
+            if seeds is None:
+                raise ValueError
+        else:
+            seeds = [int(s) for s in text.split(",") if s.strip()]
+        if not seeds or min(seeds) < 0 or max(seeds) > SEED_MAX:
+            raise ValueError
+        return seeds
     except ValueError:
-        raise S2RError(f"--seeds {text!r}: expected A-B (inclusive, A <= B) or a comma list") from None
+        raise S2RError(
+            f"--seeds {text!r}: expected A-B (inclusive, A <= B) or a non-empty comma list of seeds in [0, {SEED_MAX}]"
+        ) from None
 
 
 def load_init_states(path: str | os.PathLike) -> list[NDArray[np.float64]]:
@@ -194,14 +204,18 @@ def load_named_init_states(path: str | os.PathLike) -> list[tuple[str, NDArray[n
     p = Path(path)
     data = load_json(p, "--init-states")
     out = []
-    if not isinstance(data, list):
-        raise S2RError(f"--init-states {p}: expected a JSON list of 8-number lists")
+    if not isinstance(data, list) or not data:
+        raise S2RError(f"--init-states {p}: expected a non-empty JSON list of 8-number lists"
+                       + (" (the list is empty)" if data == [] else ""))
     for i, s in enumerate(data):
         name = f"{p.name}[{i}]"
         if isinstance(s, dict):
             name = str(s.get("name", name))
             s = s.get("state")
-        arr = np.asarray(s, dtype=float) if isinstance(s, list) else None
+        try:
+            arr = np.asarray(s, dtype=float) if isinstance(s, list) else None
+        except (TypeError, ValueError):  # strings, ragged lists
+            arr = None
         if arr is None or arr.shape != (STATE_DIM,) or not np.all(np.isfinite(arr)):
             raise S2RError(
                 f"--init-states {p}: entry {i} must be [u0, v0, theta0, u1, v1, theta1, agent_u, agent_v]"
