@@ -18,8 +18,9 @@ velocity**; deterministic tie-breaks):
   lag of its velocity), and the candidate that continues the current motion gets a
   bonus ``continue_bonus``: a push in progress goes on because it is still the best
   choice from the new state;
-* **recovery** within one call: restage further out (+30, +60, +90), draw a block stuck
-  at a wall towards the arena centre, else back the pusher off the blocks (never a
+* **recovery** within one call: the next phase down (a loosely placed first block: go
+  on to staging; a stuck insertion: align again), draw a block stuck at a wall towards
+  the arena centre, else back the pusher off the blocks (never a
   hold, which would leave the state, and so the next plan, unchanged).
 
 ``act`` executes at most ``replan_every`` targets of a plan before planning again from
@@ -42,6 +43,7 @@ from policy.pushl.expert import (
     AGENT_MIN,
     ARENA_CENTRE,
     GOAL_RECT,
+    GOAL_RECT_BUF,
     R,
     Candidate,
     ExpertConfig,
@@ -86,7 +88,7 @@ class StateExpertConfig(ExpertConfig):
     continue_bonus: float = 1.5  # rate factor of the push that continues the current motion
     continue_cos: float = 0.9  # ... whose first direction is within acos(this) of the velocity
     min_speed: float = 20.0  # pusher speed (units/s) below which there is no current motion
-    restage_steps: tuple[float, ...] = (30.0, 60.0, 90.0)
+    stage_range: float = 90.0  # the staging pose may lie this much further out (sim units)
     backoff: float = 30.0  # recovery step away from the blocks (sim units)
     replan_every: int | None = 4  # act: re-plan from the state after this many targets
 
@@ -130,6 +132,16 @@ class StateExpert(ExpertPolicy):
         st[1] -= d * math.cos(th)
         return st
 
+    def _first_loose(self, poses: NDArray[np.float64], plan: tuple[bool, int]) -> bool:
+        """Is the first block within ``insert_slack`` times the placing tolerance?"""
+        cfg = self.cfg
+        swapped, f = plan
+        T = target_poses(swapped)
+        nf = BLOCK_NAMES[f]
+        ef = float(np.linalg.norm(cog_world(nf, poses[f]) - cog_world(nf, T[f])))
+        af = abs(wrap(poses[f, 2] - T[f, 2]))
+        return ef < cfg.insert_slack * cfg.place_pos_tol and af < cfg.insert_slack * cfg.place_ang_tol
+
     def phase_from(self, poses: NDArray[np.float64], plan: tuple[bool, int]) -> int:
         """The phase (1, 2 or 3) of ``poses`` under ``plan`` (see the module doc)."""
         cfg = self.cfg
@@ -158,12 +170,41 @@ class StateExpert(ExpertPolicy):
         d = cog_world(name, poses[s]) - cog_world(name, T[s])
         along = float(d @ axis)  # -staging at the staging pose, 0 in the slot
         lat = abs(float(d @ np.array([axis[1], -axis[0]])))
-        if not (-cfg.staging_distance - 25.0 < along < 5.0):
+        if not (-cfg.staging_distance - cfg.stage_range - 25.0 < along < 5.0):
             return False
         frac = float(np.clip(1.0 + along / cfg.staging_distance, 0.0, 1.0))
         lat_tol = cfg.corridor_lat[0] + frac * (cfg.corridor_lat[1] - cfg.corridor_lat[0])
         ang_tol = cfg.corridor_ang[0] + frac * (cfg.corridor_ang[1] - cfg.corridor_ang[0])
         return lat < lat_tol and abs(wrap(poses[s, 2] - th)) < ang_tol
+
+    def _staging_for(self, s: int, poses: NDArray[np.float64], T: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The second block's staging pose for ``poses``: on its insertion axis, at its own
+        distance from the slot clipped to [staging_distance, staging_distance + stage_range]
+        (a block further out is aligned where it is, not pulled in first)."""
+        th = T[s, 2]
+        axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
+        name = BLOCK_NAMES[s]
+        along = float((cog_world(name, poses[s]) - cog_world(name, T[s])) @ axis)
+        d = float(np.clip(-along, self.cfg.staging_distance, self.cfg.staging_distance + self.cfg.stage_range))
+        return self._staging_at(s, T, d - self.cfg.staging_distance)
+
+    def _phase_objective(self, poses: NDArray[np.float64], score: dict | None = None) -> float:
+        """As :class:`ExpertPolicy`, but in phase 2 the second block's goal is derived from the
+        poses being scored (:meth:`_staging_for`, or the detour waypoint plus the waypoint's
+        distance to that staging pose), so the objective is a function of the state."""
+        if self.phase != 2 or self.escape is not None:
+            return super()._phase_objective(poses, score)
+        swapped, f = self.plan  # type: ignore[misc]
+        s = 1 - f
+        T = target_poses(swapped)
+        st = self._staging_for(s, poses, T)
+        goal = self._detour(s, poses, st)
+        name = BLOCK_NAMES[s]
+        J = self._cost(s, poses[s], goal)
+        if goal is not st:
+            J += float(np.linalg.norm(cog_world(name, goal) - cog_world(name, st)))
+        intr = sg.Polygon(outline_at(name, poses[s])).intersection(GOAL_RECT_BUF).area
+        return J + self.cfg.disturb_weight * self._cost(f, poses[f], T[f]) + 0.1 * intr
 
     # ------------------------------------------------------------ candidates
     def _touching(self, poses: NDArray[np.float64], agent: NDArray[np.float64]):
@@ -228,17 +269,21 @@ class StateExpert(ExpertPolicy):
         s = 1 - f
         T = target_poses(swapped)
         touch = self._touching(poses, agent)
-        for extra in (0.0,) + (self.cfg.restage_steps if self.phase >= 2 else ()):
-            self.s_goal = self._detour(s, poses, self._staging_at(s, T, extra))
-            if extra and self.phase == 3:
-                self.phase = 2
+        phases = [self.phase]
+        if self.phase == 1 and self._first_loose(poses, plan):
+            phases.append(2)  # nothing improves the first block's fine placement: go on
+        if self.phase == 3:
+            phases.append(2)  # the insertion is stuck: align again (further out)
+        for phase in phases:
+            self.phase = phase
+            self.s_goal = self._detour(s, poses, self._staging_for(s, poses, T))
             for relaxed in (False, True):
                 self.relaxed = relaxed
                 out = self._best(env, snap, poses, agent, vel, touch)
                 if out is not None:
                     return out
         # stuck: draw the active block off a wall, else back off the blocks
-        self.relaxed = False
+        self.phase, self.relaxed = phases[0], False
         active = f if self.phase == 1 else s
         if self._wall_distance(active, poses) < self.cfg.escape_wall_dist:
             g = cog_world(BLOCK_NAMES[active], poses[active])
@@ -265,6 +310,9 @@ class StateExpert(ExpertPolicy):
             away = ARENA_CENTRE - agent
         away = away / max(float(np.linalg.norm(away)), 1e-6)
         end = np.clip(agent + away * self.cfg.backoff, AGENT_MIN, AGENT_MAX)
+        if np.linalg.norm(end - agent) < 0.5 * self.cfg.backoff:  # against a wall: to the centre
+            to_c = ARENA_CENTRE - agent
+            end = agent + to_c / max(float(np.linalg.norm(to_c)), 1e-6) * self.cfg.backoff
         return self._line_targets(agent, end, self.cfg.approach_speed)
 
     def _best(self, env: PushLEnv, snap, poses, agent, vel, touch) -> list | None:
