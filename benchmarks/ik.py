@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 
 from s2r.commands._util import print_json  # noqa: E402
 from s2r.defaults import default_rig  # noqa: E402
-from s2r.errors import S2RError  # noqa: E402
+from s2r.core.errors import S2RError  # noqa: E402
 from s2r.robot.dh import Q_LOWER, Q_UPPER  # noqa: E402
 from s2r.robot.ik import HOME_Q, IKConfig, PusherIK  # noqa: E402
 from s2r.robot.kinematics import get_kinematics  # noqa: E402

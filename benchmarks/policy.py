@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         r["seeds"] = key_seeds
         rows.append(r)
         cache[key] = r
-        from s2r.atomic import write_text_atomic as _w
+        from s2r.core.atomic import write_text_atomic as _w
 
         _w(res_path, json.dumps(cache, indent=2))
         print(f"{name}: success {r['success_rate']:.3f} score {r['mean_score']:.3f} "
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
               f"(this run {(time.time() - t0) / 60:.1f} min; rows not measured now come from `{_rel(str(res_path))}`).", ""]
     text = "\n".join(lines)
     print(text)
-    from s2r.atomic import write_text_atomic
+    from s2r.core.atomic import write_text_atomic
 
     write_text_atomic(args.md, text)
     return 0

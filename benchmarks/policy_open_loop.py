@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from policy.diffusion.dataset import load_demonstrations
     from s2r.commands._util import print_json
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("checkpoints", nargs="+", help="policy checkpoints (.pt)")

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 
 @dataclass(frozen=True)

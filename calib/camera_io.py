@@ -16,10 +16,10 @@ import cv2
 import numpy as np
 import yaml
 
-from s2r.atomic import atomic_path, write_text_atomic
-from s2r.errors import ConfigError
+from s2r.core.atomic import atomic_path, write_text_atomic
+from s2r.core.errors import ConfigError
 from transforms.rig import CameraModel
-from s2r.yaml_file import load_yaml
+from s2r.core.yaml_file import load_yaml
 
 
 def _mat(rows: int, cols: int, data: list[float]) -> dict:

@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from calib.boards import BoardSpec, Detection
 from calib.geometry import (T_to_vec, kabsch, project_points, rotation_spread_deg, solve_pnp, triangulate,
                             undistort_normalized, vec_to_T)
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from transforms.rigid import apply, invert, rotation_angle, translation_distance
 
 

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from calib.boards import BoardSpec, Detection
 from calib.geometry import T_to_vec, vec_to_T
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from transforms.rigid import apply, invert, rotation_angle, translation_distance
 
 METHODS = {"SHAH": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "LI": cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI}

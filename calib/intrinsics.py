@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib.boards import Detection
-from s2r.errors import ConfigError, S2RError
-from s2r.json_file import load_json
+from s2r.core.errors import ConfigError, S2RError
+from s2r.core.json_file import load_json
 
 #: Distortion models: which of (k1, k2, p1, p2, k3) are estimated.
 DIST_MODELS = ("none", "k1", "k1k2", "k1k2p1p2", "full")

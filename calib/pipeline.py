@@ -22,7 +22,7 @@ from calib.extrinsics import ExtrinsicsConfig, ExtrinsicsResult, calibrate_extri
 from calib.geometry import project_points
 from calib.handeye import HandEyeConfig, HandEyeResult, calibrate_robot_base
 from calib.intrinsics import IntrinsicsConfig, IntrinsicsResult, calibrate_intrinsics
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from transforms.rig import CameraModel, Rig
 from transforms.rigid import apply, invert
 

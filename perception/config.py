@@ -10,7 +10,7 @@ import colorsys
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Mapping
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms.blocks import BLOCK_NAMES, BLOCKS
 
 

@@ -36,7 +36,7 @@ from perception.pose import (
     snap_planar,
 )
 from perception.segment import block_pixels
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms.blocks import keypoints_at
 from transforms.rig import Rig
 from transforms.sim_mapping import wrap_angle

@@ -21,10 +21,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perception.config import PerceptionConfig
-from s2r.errors import ConfigError, S2RError
+from s2r.core.errors import ConfigError, S2RError
 from transforms.rig import Rig, WorkspaceBox, load_rig
 from transforms.sim_mapping import wrap_angle
-from s2r.yaml_file import load_yaml
+from s2r.core.yaml_file import load_yaml
 
 
 @dataclass

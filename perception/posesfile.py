@@ -30,8 +30,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from perception.estimator import STATUS_FOUND, STATUS_LOST, BlockEstimate
-from s2r.atomic import AtomicH5Writer
-from s2r.errors import ConfigError
+from s2r.core.atomic import AtomicH5Writer
+from s2r.core.errors import ConfigError
 from transforms.blocks import NUM_KEYPOINTS
 
 POSES_FORMAT = "s2r.poses"

@@ -15,7 +15,7 @@ import sys
 from typing import Sequence
 
 from s2r import __version__
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 
 #: Order of the groups in ``s2r --help``; modules not listed come after, alphabetically.
 GROUP_ORDER = ("run", "record", "estimate", "calibrate", "verify", "synth", "robot", "pushl", "policy")

@@ -14,7 +14,7 @@ Layout::
 :class:`RecordingWriter` appends one multi-view frame at a time into chunked,
 resizable datasets (one chunk per camera image, so files can be long and a
 reader touches only the frame it needs). It writes to a temporary file beside
-the target and renames it on a successful ``close()`` (``s2r.atomic``).
+the target and renames it on a successful ``close()`` (``s2r.core.atomic``).
 
 :class:`RecordingReader` validates the whole layout when it opens (errors name
 the file, the group / dataset / attribute and what was expected), accepts
@@ -34,8 +34,8 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r.atomic import AtomicH5Writer
-from s2r.errors import ConfigError
+from s2r.core.atomic import AtomicH5Writer
+from s2r.core.errors import ConfigError
 from transforms.rig import CameraModel, Rig
 from transforms.rigid import rigid_problem
 

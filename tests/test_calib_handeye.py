@@ -11,7 +11,7 @@ from calib.geometry import project_points
 from calib.handeye import calibrate_robot_base
 from calib.synthetic import board_visible, random_board_poses
 from s2r.defaults import default_rig
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from transforms.rigid import apply, invert, make_T, rotation_angle, translation_distance
 from transforms.rotations import rpy_to_matrix
 

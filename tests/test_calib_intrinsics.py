@@ -12,7 +12,7 @@ from calib.geometry import project_points
 from calib.intrinsics import IntrinsicsConfig, calibrate_intrinsics, load_realsense_json
 from calib.synthetic import camera_views, render_board, table_board_pose
 from s2r.defaults import default_intrinsics, default_rig
-from s2r.errors import ConfigError, S2RError
+from s2r.core.errors import ConfigError, S2RError
 from transforms.rigid import apply, invert
 
 SPEC = parse_board_spec("charuco:7x5:0.04:0.03:DICT_5X5_100")

@@ -14,7 +14,7 @@ from calib.pipeline import RigCalibConfig, calibrate_rig
 from calib.synthetic import make_rig_capture, write_capture_dir
 from s2r.cli import main
 from s2r.defaults import default_rig
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from transforms.rig import load_rig, save_rig
 from transforms.rigid import rotation_angle, translation_distance
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from s2r.errors import ConfigError
-from s2r.json_file import load_json
+from s2r.core.errors import ConfigError
+from s2r.core.json_file import load_json
 
 
 def test_load_json_reads_and_names_bad_input(tmp_path) -> None:

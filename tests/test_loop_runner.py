@@ -148,7 +148,7 @@ def test_fast_target_is_clamped_to_the_speed_limit(parts):
 
 
 def test_refuse_mode_stops_with_a_clear_message(parts):
-    from s2r.errors import SafetyError
+    from s2r.core.errors import SafetyError
 
     loop, _, _, _ = _loop(parts, target=(256.0 + 200.0, 420.0), steps=3, mode="refuse")
     with pytest.raises(SafetyError, match="pusher speed .* m/s > maximum"):

@@ -15,7 +15,7 @@ from perception.posesfile import read_poses
 from perception.raycast import render_views, scaled_rig
 from s2r.cli import main
 from s2r.defaults import default_rig
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from s2r.recording import RecordingWriter
 from transforms.rig import save_rig
 

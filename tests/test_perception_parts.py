@@ -11,7 +11,7 @@ from perception.models import block_model, extrude_mesh
 from perception.pose import T_from_planar, planar_from_T
 from perception.segment import block_pixels, hue_mask, propose_hue_range
 from s2r.defaults import default_rig
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms.blocks import BLOCK_HEIGHT_M, BLOCKS
 
 

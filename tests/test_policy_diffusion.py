@@ -14,7 +14,7 @@ from policy.diffusion.runtime import DiffusionPolicy
 from policy.diffusion.schedule import NoiseSchedule
 from policy.diffusion.timestep_sampler import LossAwareSampler
 from policy.diffusion.unet1d import ConditionalUNet1D
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 torch.set_num_threads(1)
 

@@ -14,7 +14,7 @@ from policy.diffusion.config import DiffusionConfig, InverseDynamicsConfig, Poli
 from policy.diffusion.dataset import WindowSampler, load_demonstrations, turn_about_goal_centre
 from policy.diffusion.runtime import load_policy_from_checkpoint
 from policy.diffusion.trainer import Trainer, train
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 torch.set_num_threads(1)
 

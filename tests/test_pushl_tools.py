@@ -20,7 +20,7 @@ from policy.pushl.evaluate import (
     run_episode,
 )
 from s2r.cli import main
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from transforms.blocks import BLOCKS
 
 GOAL_STATE = [*BLOCKS["L0"].goal, *BLOCKS["L1"].goal, 100.0, 100.0]

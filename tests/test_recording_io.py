@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from s2r.recording import RECORDING_FORMAT, RecordingReader, RecordingWriter
 from transforms.rig import CameraModel
 from transforms.rigid import make_T, rotation_about_z

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from s2r.defaults import default_T_world_base
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from s2r.robot.analytic import ur_ik_analytic, ur_ik_analytic_one
 from s2r.robot.dh import Q_LOWER, Q_UPPER, dh_fk, dh_fk_batch
 from s2r.robot.ik import HOME_Q, IKConfig, PusherIK, solve_ik, solve_ik_world, unwrap_to

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from s2r.errors import S2RError, SafetyError
+from s2r.core.errors import S2RError, SafetyError
 from s2r.robot.ik import HOME_Q
 from s2r.robot.interfaces import DryRunRobot, RobotInterface, RTDEConfig, URRTDERobot
 from s2r.robot.safety import SafetyConfig, SafetyEnvelope

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from s2r.defaults import default_rig
-from s2r.errors import SafetyError
+from s2r.core.errors import SafetyError
 from s2r.robot.safety import SafetyConfig, SafetyEnvelope
 
 

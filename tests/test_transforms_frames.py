@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms.frame_graph import FrameGraph
 from transforms.rigid import invert, make_T, rotation_about_z
 from transforms.sim_mapping import SimMapping, wrap_angle

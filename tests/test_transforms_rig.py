@@ -9,7 +9,7 @@ import yaml
 
 from s2r.cli import main
 from s2r.defaults import DEFAULT_RIG_PATH, default_rig
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms.rig import load_rig, rig_from_dict, save_rig
 
 

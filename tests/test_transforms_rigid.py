@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms import rigid, rotations
 
 finite = st.floats(-10, 10, allow_nan=False, allow_infinity=False)

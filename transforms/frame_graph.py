@@ -15,7 +15,7 @@ from collections import deque
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms.rigid import invert, validate_rigid
 
 

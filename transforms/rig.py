@@ -27,11 +27,11 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from s2r.atomic import write_text_atomic
-from s2r.errors import ConfigError
+from s2r.core.atomic import write_text_atomic
+from s2r.core.errors import ConfigError
 from transforms.rigid import as_matrix_list, rigid_problem
 from transforms.sim_mapping import SimMapping
-from s2r.yaml_file import load_yaml
+from s2r.core.yaml_file import load_yaml
 
 RIG_FORMAT = "s2r.rig"
 RIG_VERSION = 1

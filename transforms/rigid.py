@@ -11,7 +11,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 #: Default tolerance on ``R^T R - I`` (max abs entry) and on ``det(R) - 1``.
 RIGID_TOL = 1e-6

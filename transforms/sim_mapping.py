@@ -21,7 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 
 def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:

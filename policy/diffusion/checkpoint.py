@@ -21,8 +21,8 @@ from typing import Any
 
 import torch
 
-from s2r.atomic import atomic_path
-from s2r.errors import ConfigError
+from s2r.core.atomic import atomic_path
+from s2r.core.errors import ConfigError
 
 FORMAT = "s2r.policy_checkpoint"
 VERSION = 1

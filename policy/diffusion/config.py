@@ -139,8 +139,8 @@ class PolicyConfig:
     inverse: InverseDynamicsConfig = field(default_factory=InverseDynamicsConfig)
 
     def validate(self) -> None:
-        """Raise :class:`s2r.errors.ConfigError` if the horizons do not fit together."""
-        from s2r.errors import ConfigError
+        """Raise :class:`s2r.core.errors.ConfigError` if the horizons do not fit together."""
+        from s2r.core.errors import ConfigError
 
         if self.variant not in VARIANTS:
             raise ConfigError(f"policy variant {self.variant!r}: expected one of {', '.join(VARIANTS)}")

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from policy.pushl.env import ARENA_HI, ARENA_LO
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 from transforms.blocks import goal_rectangle_centre
 
 

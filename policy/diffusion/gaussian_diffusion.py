@@ -92,7 +92,7 @@ class GaussianDiffusion:
             return out
         if kind == "v":
             return extract(sched.sqrt_ac, k, nd) * x_t - extract(sched.sqrt_one_minus_ac, k, nd) * out
-        from s2r.errors import ConfigError
+        from s2r.core.errors import ConfigError
 
         raise ConfigError(f"prediction_type {kind!r}: expected 'epsilon', 'sample' or 'v'")
 
@@ -190,7 +190,7 @@ class GaussianDiffusion:
         cfg = self.cfg
         sampler = sampler or cfg.sampler
         if sampler not in ("ddpm", "ddim"):
-            from s2r.errors import ConfigError
+            from s2r.core.errors import ConfigError
 
             raise ConfigError(f"sampler {sampler!r}: expected 'ddpm' or 'ddim'")
         sched = self.schedule.respaced(num_steps or cfg.num_inference_steps)

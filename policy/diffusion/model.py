@@ -162,7 +162,7 @@ class DiffusionPolicyModel(nn.Module):
     def _checked_readout(self, readout: str | None) -> str:
         readout = readout or self.default_readout
         if readout == "inverse" and self.inverse is None or readout == "pusher" and not self.cfg.uses_states:
-            from s2r.errors import ConfigError
+            from s2r.core.errors import ConfigError
 
             raise ConfigError(f"read-out {readout!r} is not available for variant {self.cfg.variant}")
         return readout

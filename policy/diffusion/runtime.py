@@ -21,7 +21,7 @@ from policy.diffusion.checkpoint import load_checkpoint
 from policy.diffusion.config import PolicyConfig, policy_config_from_dict
 from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 
 class DiffusionPolicy:
@@ -38,7 +38,7 @@ class DiffusionPolicy:
         num_threads: set torch's (process-wide) thread count; None leaves it alone.
         action_steps: actions executed per plan (the plan's length); None = the config's
             ``T_a``. The prediction horizon must reach the last one (see
-            :meth:`PolicyConfig.validate`), else :class:`s2r.errors.ConfigError`. An override
+            :meth:`PolicyConfig.validate`), else :class:`s2r.core.errors.ConfigError`. An override
             replaces ``model.cfg`` (the model is this policy's from then on).
     """
 
@@ -92,7 +92,7 @@ class DiffusionPolicy:
         """Observation (30,) in sim units -> pusher target (u, v) in sim units."""
         o = np.asarray(obs, dtype=np.float32).reshape(-1)
         if o.shape[0] != self.cfg.state_dim:
-            from s2r.errors import S2RError
+            from s2r.core.errors import S2RError
 
             raise S2RError(f"policy expects observations of length {self.cfg.state_dim}, got {o.shape[0]}")
         if not self.history:
@@ -144,7 +144,7 @@ def model_from_checkpoint(data: dict[str, Any], weights: str = "ema") -> tuple[D
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:
-        from s2r.errors import ConfigError
+        from s2r.core.errors import ConfigError
 
         first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
         raise ConfigError(

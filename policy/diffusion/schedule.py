@@ -62,7 +62,7 @@ class NoiseSchedule:
             return cls(cosine_alphas_cumprod(T))
         if name == "linear":
             return cls(linear_alphas_cumprod(T))
-        from s2r.errors import ConfigError
+        from s2r.core.errors import ConfigError
 
         raise ConfigError(f"beta_schedule {name!r}: expected 'cosine' or 'linear'")
 

@@ -80,6 +80,6 @@ def make_timestep_sampler(name: str, num_timesteps: int) -> UniformSampler:
         return UniformSampler(num_timesteps)
     if name == "loss-aware":
         return LossAwareSampler(num_timesteps)
-    from s2r.errors import ConfigError
+    from s2r.core.errors import ConfigError
 
     raise ConfigError(f"timestep_sampler {name!r}: expected 'uniform' or 'loss-aware'")

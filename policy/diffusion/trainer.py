@@ -36,7 +36,7 @@ from policy.diffusion.ema import EMA
 from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
 from policy.diffusion.timestep_sampler import make_timestep_sampler
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 Evaluator = Callable[[Any, int], dict[str, Any]]
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from policy.pushl.env import PushLConfig
 from policy.pushl.evaluate import TEST_SEEDS, EpisodeResult, run_episode
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -184,7 +184,7 @@ def write_demos(out: str | os.PathLike, demos: list[dict[str, Any]], **meta: Any
     import h5py
 
     from policy.pushl.expert import ExpertConfig  # noqa: F401  (config recorded below)
-    from s2r.atomic import atomic_path
+    from s2r.core.atomic import atomic_path
 
     env_args = {
         "env_name": "PushL",

@@ -417,8 +417,8 @@ def write_video(frames: Sequence[NDArray[np.uint8]], path: str | os.PathLike, fp
     """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV ``mp4v``), atomically."""
     import cv2
 
-    from s2r.atomic import atomic_path
-    from s2r.errors import S2RError
+    from s2r.core.atomic import atomic_path
+    from s2r.core.errors import S2RError
 
     if not frames:
         raise S2RError(f"no frames to write to {path}")

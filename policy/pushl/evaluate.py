@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from policy.pushl.env import ARENA_HI, ARENA_LO, STATE_DIM, PushLEnv
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 
 #: The seed's test seeds.
 TEST_SEEDS: tuple[int, ...] = tuple(range(100000, 100050))
@@ -189,7 +189,7 @@ def load_init_states(path: str | os.PathLike) -> list[NDArray[np.float64]]:
 def load_named_init_states(path: str | os.PathLike) -> list[tuple[str, NDArray[np.float64]]]:
     """``(name, state)`` pairs from a JSON list of states or of ``{"name", "state"}`` entries;
     plain states are named ``"<file>[i]"``."""
-    from s2r.json_file import load_json
+    from s2r.core.json_file import load_json
 
     p = Path(path)
     data = load_json(p, "--init-states")

@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from s2r.commands._util import add_group, print_json, to_jsonable
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 
 def _world_board(args: argparse.Namespace):
@@ -17,7 +17,7 @@ def _world_board(args: argparse.Namespace):
     from transforms.rigid import make_T, rotation_about_z, validate_rigid
 
     if args.world_board_file:
-        from s2r.yaml_file import load_yaml
+        from s2r.core.yaml_file import load_yaml
 
         p = Path(args.world_board_file)
         d = load_yaml(p, "--world-board-file")
@@ -36,7 +36,7 @@ def _intrinsics(args: argparse.Namespace) -> int:
     from calib.capture import load_capture
     from calib.intrinsics import IntrinsicsConfig, calibrate_intrinsics, load_realsense_json
     from calib.pipeline import detect_capture
-    from s2r.atomic import write_text_atomic
+    from s2r.core.atomic import write_text_atomic
     from transforms.rig import CameraModel
 
     if args.realsense:
@@ -122,7 +122,7 @@ def _extrinsics(args: argparse.Namespace) -> int:
     from calib.capture import load_capture
     from calib.extrinsics import ExtrinsicsConfig
     from calib.pipeline import RigCalibConfig, calibrate_rig
-    from s2r.atomic import write_text_atomic
+    from s2r.core.atomic import write_text_atomic
     from transforms.rig import load_rig, save_rig
 
     cap = load_capture(args.captures)

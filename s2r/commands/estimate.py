@@ -83,7 +83,7 @@ def cmd_colors(args: argparse.Namespace) -> int:
     from perception.cloud import CameraGeometry, backproject_pixels, block_crop_bounds
     from perception.config import default_hue_range
     from perception.segment import propose_colors
-    from s2r.errors import ConfigError
+    from s2r.core.errors import ConfigError
     from s2r.recording import RecordingReader
     from transforms.blocks import BLOCK_NAMES
 

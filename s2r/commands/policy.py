@@ -71,7 +71,7 @@ def _train(args: argparse.Namespace) -> int:
             t_over[key] = getattr(args, attr)
     p_over: dict[str, Any] = {}
     if args.down_dims:
-        from s2r.errors import S2RError
+        from s2r.core.errors import S2RError
 
         try:
             dims = tuple(int(v) for v in args.down_dims.split(","))

@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from s2r.commands._util import add_group, print_json
-from s2r.errors import S2RError
-from s2r.json_file import load_json
+from s2r.core.errors import S2RError
+from s2r.core.json_file import load_json
 
 
 def register(subparsers: Any) -> None:

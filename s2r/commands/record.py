@@ -12,7 +12,7 @@ from s2r.commands._util import print_json
 def _record(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
     from s2r.loop.cameras import RealSenseCameras, RecordingPlayback
     from s2r.recording import RecordingWriter
     from transforms.rig import load_rig

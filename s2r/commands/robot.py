@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from s2r.commands._util import add_group, print_json
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 
 
 def _floats(text: str, n: int, what: str) -> np.ndarray:

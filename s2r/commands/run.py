@@ -27,7 +27,7 @@ def _initial_states(args: argparse.Namespace) -> list[tuple[str, np.ndarray]]:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
     from s2r.loop.session import SessionConfig, SyntheticSession
 
     if args.max_steps < 1:
@@ -129,14 +129,14 @@ def _make_robot(spec: str, rig, q0=None):
         robot = URRTDERobot(RTDEConfig(host=spec[3:]), envelope=envelope)
         robot.connect()
         return robot
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
 
     raise S2RError(f"--robot {spec!r}: expected 'dry-run' or 'ur:HOST' (e.g. ur:192.168.1.10)")
 
 
 def _run_real(args: argparse.Namespace) -> int:
     """``--scene real`` (RealSense + UR5e or dry run) and ``--scene playback`` (a recording, dry run)."""
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
     from s2r.loop.cameras import RealSenseCameras, RecordingPlayback
     from s2r.loop.session import build_loop, check_start_height, parse_serials
     from transforms.rig import load_rig

@@ -43,7 +43,7 @@ def register(subparsers: Any) -> None:
 
 
 def _check_positive(name: str, value: float) -> None:
-    from s2r.errors import ConfigError
+    from s2r.core.errors import ConfigError
 
     if value <= 0:
         raise ConfigError(f"--{name} must be positive, got {value}")

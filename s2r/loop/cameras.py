@@ -14,7 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from s2r.recording import CameraFrame, MultiViewFrame, RecordingReader
 from transforms.rig import CameraModel, Rig
 

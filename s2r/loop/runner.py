@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from policy.pushl.env import PushLEnv, observation_from_state
-from s2r.errors import S2RError, SafetyError
+from s2r.core.errors import S2RError, SafetyError
 from s2r.loop.cameras import EndOfStream
 from s2r.loop.latency import StageTimer
 from s2r.loop.pusher_model import PusherModel, PusherModelConfig

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r.defaults import FIXTURES
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from s2r.loop.runner import ClosedLoop, EpisodeOutcome, LoopConfig
 from s2r.loop.synthetic import SyntheticTable, SyntheticTableConfig
 

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from s2r.defaults import TCP_OFFSET_M
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from s2r.robot.analytic import ur_ik_analytic_one
 from s2r.robot.dh import UR5E_A, UR5E_D
 from s2r.robot.kinematics import UR5eKinematics, get_kinematics

@@ -24,7 +24,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r.errors import S2RError, SafetyError
+from s2r.core.errors import S2RError, SafetyError
 from s2r.robot.safety import SafetyEnvelope
 
 logger = logging.getLogger("s2r.robot")

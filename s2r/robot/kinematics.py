@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from s2r.defaults import TCP_OFFSET_M
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 from s2r.robot.dh import Q_LOWER, Q_UPPER
 from s2r.robot.urdf import default_urdf_path, ur5e_urdf
 

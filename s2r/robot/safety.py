@@ -1,7 +1,7 @@
 """Safety envelope for robot commands: workspace box, tip height, base keep-out, speeds, steps.
 
 Every command passes through :class:`SafetyEnvelope` before it reaches a robot. Each
-check either **refuses** (raises :class:`s2r.errors.SafetyError` naming the limit, the
+check either **refuses** (raises :class:`s2r.core.errors.SafetyError` naming the limit, the
 value and the limit) or **clamps** (returns the nearest allowed value and a message),
 per ``SafetyConfig.mode``. Every checked command is logged to the ``s2r.robot.safety``
 Python logger and to the in-memory :attr:`SafetyEnvelope.log`.
@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from s2r.defaults import TCP_OFFSET_M
-from s2r.errors import SafetyError
+from s2r.core.errors import SafetyError
 from s2r.robot.dh import Q_LOWER, Q_UPPER, QD_MAX
 from transforms.rig import Rig, WorkspaceBox
 

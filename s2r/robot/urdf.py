@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r.atomic import write_text_atomic
+from s2r.core.atomic import write_text_atomic
 from s2r.defaults import FIXTURES, TCP_OFFSET_M
 from s2r.robot.dh import JOINT_NAMES, Q_LOWER, Q_UPPER, QD_MAX, UR5E_A, UR5E_ALPHA, UR5E_D
 

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from transforms.rig import CameraModel, save_rig
 from transforms.rigid import as_matrix_list, invert
-from s2r.yaml_file import load_yaml
+from s2r.core.yaml_file import load_yaml
 
 CALIB_FORMAT = "s2r.synth_calib"
 CALIB_VERSION = 1
@@ -107,7 +107,7 @@ def write_calib_dataset(
     from tqdm import tqdm
 
     from calib.boards import parse_board_spec
-    from s2r.atomic import atomic_path, write_text_atomic
+    from s2r.core.atomic import atomic_path, write_text_atomic
     from s2r.scene.config import BoardConfig, SceneConfig
     from s2r.scene.episode import board_view_poses
     from s2r.scene.scene import SynthScene
@@ -186,7 +186,7 @@ def write_calib_dataset(
 def load_calib_truth(path: str | os.PathLike) -> dict[str, Any]:
     """Read a ``truth.yaml`` written by :func:`write_calib_dataset` (matrices as numpy arrays)."""
 
-    from s2r.errors import ConfigError
+    from s2r.core.errors import ConfigError
 
     p = Path(path)
     if p.is_dir():

@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 
 def load_json(path: str | os.PathLike, what: str) -> Any:
