@@ -113,7 +113,7 @@ def test_pusher_in_observation_comes_from_fk_and_reaches_target(parts):
     # the arm followed the emulated sim pusher: after 2 s of PD it sits on the target
     assert np.allclose(loop.pusher_sim(robot.get_q()), (266.0, 410.0), atol=0.05)
     # the block keypoints in the observation are the perceived poses mapped to sim
-    from policy.pushl.env import observation_from_state
+    from policy.pushl.task import observation_from_state
 
     assert np.allclose(policy.obs[0][:28], observation_from_state(STATE)[:28], atol=1e-9)
     assert out.latency["loop"]["count"] == 20

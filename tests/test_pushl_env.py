@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import shapely.ops
 
-from policy.pushl.env import (
+from policy.pushl.env import PushLEnv
+from policy.pushl.render import render_state
+from policy.pushl.task import (
     GOAL_AREAS,
     GOAL_POLYGONS,
     OBS_DIM,
-    PushLEnv,
     evaluate_poses,
     observation_from_state,
-    render_state,
     reset_state,
 )
 from transforms.blocks import BLOCKS, keypoints_at

@@ -8,7 +8,7 @@ import pytest
 from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import run_episode
 from policy.pushl.expert import ExpertConfig, ExpertPolicy, target_poses, wall_excess
-from policy.pushl.env import evaluate_poses
+from policy.pushl.task import evaluate_poses
 from transforms.blocks import BLOCK_NAMES, outline_at
 
 

@@ -3,7 +3,7 @@
 File layout read here: ``/data/demo_<i>/obs/keypoints`` (T, 28) and ``obs/agent_pos`` (T, 2)
 in sim units, ``/data/demo_<i>/actions`` (T, 2) absolute pusher targets (sim units);
 ``actions[t]`` is applied at observation ``t``. A state is ``[keypoints, agent_pos]`` (30,),
-the Push-L observation layout of ``policy.pushl.env``.
+the Push-L observation layout of ``policy.pushl.task``.
 
 Windows (as Diffusion Policy's sequence sampler): ``T_p`` steps starting at every
 ``start`` in ``[-(T_s - 1), L - T_p + T_a - 1]``; indices outside the episode repeat its
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policy.pushl.env import ARENA_HI, ARENA_LO
+from policy.pushl.task import ARENA_HI, ARENA_LO
 from s2r.core.errors import ConfigError
 from transforms.blocks import goal_rectangle_centre
 

@@ -1,75 +1,36 @@
 """The Push-L simulation (SPEC section 3) on pymunk 7, without gym or pygame.
 
-Frame and units: the sim plane, (u, v) in sim units (1 unit = 1 mm with the
-default :class:`transforms.sim_mapping.SimMapping`), workspace [0, 512]^2; an
-angle theta (radians) turns +u towards +v. A block pose (u, v, theta) is its
-**body origin** (the block frame of :mod:`transforms.blocks`), never its
-centre of gravity.
-
-State vector (8,): ``[u0, v0, theta0, u1, v1, theta1, agent_u, agent_v]``
-(block L0, block L1, pusher centre). Angles are the raw body angles (not
-wrapped) so that a state read back and set again is the same state.
-
-Observation (30,), float64:
-    ``obs[0:14]``  L0 keypoints ``transforms.blocks.keypoints_at("L0", pose)``
-                   flattened row-major: (k0u, k0v, k1u, k1v, ..., k6u, k6v);
-    ``obs[14:28]`` the same for L1;
-    ``obs[28:30]`` pusher centre (u, v).
-
-Action: the absolute pusher target (u, v) in sim units. One control step (10 Hz)
-runs 10 physics substeps of dt = 0.01 s with the PD law
-``v += (100 (a - p) + 20 (0 - v)) dt``.
-
-Scoring (our reading of SPEC section 3, see :func:`evaluate_poses`):
-    overlap(j, i) = area(block j ∩ goal i) for the four (block, goal) pairs;
-    overlap_i     = overlap(L0, i) + overlap(L1, i)   (goal i covered by either block,
-                    so the blocks may swap goals);
-    success       = overlap_0 + overlap_1 > 0.9 (area(goal 0) + area(goal 1));
-    reward        = clip((overlap_0 / area(goal 0) + overlap_1 / area(goal 1)) / 1.8, 0, 1).
+The task itself (walls, goals, scoring, the state and observation layouts, the reset
+distribution, the pusher's PD law) is :mod:`policy.pushl.task`, which imports no physics
+engine; this module adds the physics. Drawing and the mp4 writer are
+:mod:`policy.pushl.render`. Frames, units and layouts: see :mod:`policy.pushl.task`.
 """
 
 from __future__ import annotations
 
-import math
-import os
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pymunk
-import shapely.geometry as sg
 from numpy.typing import ArrayLike, NDArray
 
-from transforms.blocks import (
-    BLOCK_NAMES,
-    BLOCKS,
-    PUSHER_RADIUS,
-    TABLE_RGB,
-    WORKSPACE_SIZE,
-    keypoints_at,
-    outline_at,
+from policy.pushl.render import render_state
+from policy.pushl.task import (
+    CONTROL_HZ,
+    PUSHER_KP,
+    PUSHER_KV,
+    SIM_HZ,
+    STATE_DIM,
+    WALL_RADIUS,
+    WALLS,
+    evaluate_poses,
+    observation_from_state,
+    pd_velocity,
+    reset_state,
 )
-
-#: The four static walls (endpoints in sim units) and their radius.
-WALLS: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = (
-    ((5.0, 506.0), (5.0, 5.0)),
-    ((5.0, 5.0), (506.0, 5.0)),
-    ((506.0, 5.0), (506.0, 506.0)),
-    ((5.0, 506.0), (506.0, 506.0)),
-)
-WALL_RADIUS = 2.0
-#: The walls' centre lines (sim units): the arena is [ARENA_LO, ARENA_HI]^2.
-ARENA_LO = min(c for seg in WALLS for p in seg for c in p)
-ARENA_HI = max(c for seg in WALLS for p in seg for c in p)
-
-#: Length of the state vector and of the observation.
-STATE_DIM = 8
-OBS_DIM = 30
-#: Success threshold on the summed coverage (fraction of the summed goal areas).
-SUCCESS_FRACTION = 0.9
-#: Divisor of the summed per-goal coverage in the reward.
-REWARD_DIVISOR = 1.8
-
+from policy.pushl.task import ARENA_HI, ARENA_LO  # noqa: F401  (still imported from here by policy.pushl.expert)
+from transforms.blocks import BLOCK_NAMES, BLOCKS, PUSHER_RADIUS
 
 @dataclass(frozen=True)
 class PushLConfig:
@@ -84,94 +45,12 @@ class PushLConfig:
         render_size: side of :meth:`PushLEnv.render` images (pixels).
     """
 
-    sim_hz: int = 100
-    control_hz: int = 10
-    k_p: float = 100.0
-    k_v: float = 20.0
+    sim_hz: int = SIM_HZ
+    control_hz: int = CONTROL_HZ
+    k_p: float = PUSHER_KP
+    k_v: float = PUSHER_KV
     max_episode_steps: int = 500
     render_size: int = 512
-
-
-def _polygon(name: str, pose: ArrayLike) -> sg.Polygon:
-    return sg.Polygon(outline_at(name, pose))
-
-
-#: Goal polygons and areas (sim units^2), in BLOCK_NAMES order.
-GOAL_POSES: tuple[tuple[float, float, float], ...] = tuple(BLOCKS[n].goal for n in BLOCK_NAMES)
-GOAL_POLYGONS: tuple[sg.Polygon, ...] = tuple(_polygon(n, BLOCKS[n].goal) for n in BLOCK_NAMES)
-GOAL_AREAS: tuple[float, ...] = tuple(float(g.area) for g in GOAL_POLYGONS)
-
-
-def evaluate_poses(poses: ArrayLike) -> dict[str, Any]:
-    """Score block poses (2, 3) = [[u0, v0, theta0], [u1, v1, theta1]] (sim units, rad).
-
-    Returns a dict with ``reward`` (float in [0, 1]), ``success`` (bool),
-    ``coverage`` (summed overlap / summed goal area, in [0, 1] unless the blocks
-    overlap each other), ``overlaps`` ((2, 2) list, [block j][goal i] areas in
-    sim units^2) and ``goal_coverage`` (per goal i: overlap_i / area(goal i)).
-    """
-    P = np.asarray(poses, dtype=float).reshape(2, 3)
-    blocks = [_polygon(n, P[j]) for j, n in enumerate(BLOCK_NAMES)]
-    ov = [[float(b.intersection(g).area) for g in GOAL_POLYGONS] for b in blocks]
-    per_goal = [ov[0][i] + ov[1][i] for i in range(2)]
-    total = per_goal[0] + per_goal[1]
-    goal_total = GOAL_AREAS[0] + GOAL_AREAS[1]
-    cov_i = [per_goal[i] / GOAL_AREAS[i] for i in range(2)]
-    reward = float(np.clip((cov_i[0] + cov_i[1]) / REWARD_DIVISOR, 0.0, 1.0))
-    return {
-        "reward": reward,
-        "success": bool(total > SUCCESS_FRACTION * goal_total),
-        "coverage": total / goal_total,
-        "overlaps": ov,
-        "goal_coverage": cov_i,
-    }
-
-
-def observation_from_state(state: ArrayLike) -> NDArray[np.float64]:
-    """The (30,) observation (see module doc) of a state vector (8,)."""
-    s = np.asarray(state, dtype=float).reshape(STATE_DIM)
-    kp0 = keypoints_at("L0", s[0:3]).reshape(-1)
-    kp1 = keypoints_at("L1", s[3:6]).reshape(-1)
-    return np.concatenate([kp0, kp1, s[6:8]])
-
-
-def reset_state(seed: int) -> NDArray[np.float64]:
-    """The initial state (8,) that SPEC section 3 draws for ``seed`` (before the settling step).
-
-    Seeds > 50: ``RandomState(seed).randn() * 2 pi - pi`` is the angle of both
-    blocks; then, from a fresh ``RandomState(seed)``, scalar draws in this
-    order: agent u, agent v = randint(50, 450); L0 u, L0 v, L1 u, L1 v =
-    randint(100, 400).
-
-    Seeds <= 50 (blocks pressed to a wall): ``rs = RandomState(seed)``; agent
-    u, v = randint(50, 450) as above; then for L0 then L1: u = randint(u_lo,
-    u_hi), v = randint(v_lo, v_hi) from the wall's ranges, both blocks at the
-    wall's angle (seed 19 has its own ranges). These (u, v) are body origins:
-    the angle is set first (the project's convention, not the seed's legacy
-    order).
-    """
-    seed = int(seed)
-    if seed > 50:
-        angle = float(np.random.RandomState(seed).randn() * 2 * np.pi - np.pi)
-        rs = np.random.RandomState(seed)
-        au, av = rs.randint(50, 450), rs.randint(50, 450)
-        b = [rs.randint(100, 400) for _ in range(4)]
-        return np.array([b[0], b[1], angle, b[2], b[3], angle, au, av], dtype=float)
-    if seed == 19:
-        (ulo, uhi), (vlo, vhi), angle = (60, 450), (430, 450), -math.pi / 2
-    else:
-        (ulo, uhi), (vlo, vhi), angle = {
-            0: ((45, 60), (45, 470), 0.0),
-            1: ((455, 470), (45, 470), math.pi / 2),
-            2: ((55, 470), (55, 60), math.pi),
-            3: ((45, 470), (455, 470), -math.pi / 2),
-        }[seed % 4]
-    rs = np.random.RandomState(seed)
-    au, av = rs.randint(50, 450), rs.randint(50, 450)
-    out = []
-    for _ in range(2):
-        out += [rs.randint(ulo, uhi), rs.randint(vlo, vhi), angle]
-    return np.array(out + [au, av], dtype=float)
 
 
 #: A saved body state: per block (u, v, theta, vu, vv, omega), then agent (u, v, vu, vv).
@@ -184,8 +63,8 @@ class PushLEnv:
     Gymnasium-style API without the gymnasium dependency:
     ``reset(seed) -> (obs, info)``, ``step(action) -> (obs, reward, terminated,
     truncated, info)``. ``terminated`` is success; ``truncated`` is the step
-    limit (``config.max_episode_steps``). See the module doc for the state and
-    observation layouts.
+    limit (``config.max_episode_steps``). State and observation layouts:
+    :mod:`policy.pushl.task`.
     """
 
     def __init__(self, config: PushLConfig | None = None) -> None:
@@ -227,8 +106,8 @@ class PushLEnv:
             k_p, k_v, dt = self.config.k_p, self.config.k_v, self.dt
             p, v = a.position, a.velocity
             a.velocity = (
-                v.x + (k_p * (target[0] - p.x) - k_v * v.x) * dt,
-                v.y + (k_p * (target[1] - p.y) - k_v * v.y) * dt,
+                pd_velocity(p.x, v.x, target[0], k_p, k_v, dt),
+                pd_velocity(p.y, v.y, target[1], k_p, k_v, dt),
             )
         self.space.step(self.dt)
 
@@ -378,57 +257,3 @@ class PushLEnv:
         """
         return render_state(self.get_state(), size or self.config.render_size, action)
 
-
-def _to_px(points: ArrayLike, size: int) -> NDArray[np.int32]:
-    P = np.asarray(points, dtype=float).reshape(-1, 2)
-    s = size / WORKSPACE_SIZE
-    return np.stack([P[:, 0] * s, (WORKSPACE_SIZE - P[:, 1]) * s], axis=1).round().astype(np.int32)
-
-
-def render_state(state: ArrayLike, size: int = 512, action: ArrayLike | None = None) -> NDArray[np.uint8]:
-    """Render a state vector (8,) to an RGB uint8 image; see :meth:`PushLEnv.render`."""
-    import cv2
-
-    s = np.asarray(state, dtype=float).reshape(STATE_DIM)
-    img = np.full((size, size, 3), TABLE_RGB, dtype=np.uint8)
-    lw = max(1, size // 256)
-    for a, b in WALLS:
-        cv2.line(img, tuple(_to_px(a, size)[0]), tuple(_to_px(b, size)[0]), (90, 90, 90), 2 * lw)
-    for name in BLOCK_NAMES:
-        col = np.asarray(BLOCKS[name].color_rgb, dtype=float)
-        light = tuple(int(c) for c in (0.45 * col + 0.55 * 255))
-        cv2.fillPoly(img, [_to_px(outline_at(name, BLOCKS[name].goal), size)], light, cv2.LINE_AA)
-    for j, name in enumerate(BLOCK_NAMES):
-        poly = _to_px(outline_at(name, s[3 * j : 3 * j + 3]), size)
-        cv2.fillPoly(img, [poly], BLOCKS[name].color_rgb, cv2.LINE_AA)
-        cv2.polylines(img, [poly], True, (40, 40, 40), lw, cv2.LINE_AA)
-    c = _to_px(s[6:8], size)[0]
-    r = int(round(PUSHER_RADIUS * size / WORKSPACE_SIZE))
-    cv2.circle(img, (int(c[0]), int(c[1])), r, (110, 110, 110), -1, cv2.LINE_AA)
-    if action is not None:
-        t = _to_px(action, size)[0]
-        d = max(3, size // 100)
-        cv2.line(img, (int(t[0]) - d, int(t[1])), (int(t[0]) + d, int(t[1])), (200, 30, 30), lw)
-        cv2.line(img, (int(t[0]), int(t[1]) - d), (int(t[0]), int(t[1]) + d), (200, 30, 30), lw)
-    return img
-
-
-def write_video(frames: Sequence[NDArray[np.uint8]], path: str | os.PathLike, fps: float = 10.0) -> None:
-    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV ``mp4v``), atomically."""
-    import cv2
-
-    from s2r.core.atomic import atomic_path
-    from s2r.core.errors import S2RError
-
-    if not frames:
-        raise S2RError(f"no frames to write to {path}")
-    h, w = frames[0].shape[:2]
-    with atomic_path(path, suffix=".mp4") as tmp:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
-        if not writer.isOpened():
-            raise S2RError(f"OpenCV could not open a mp4v video writer for {path}")
-        try:
-            for f in frames:
-                writer.write(cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2BGR))
-        finally:
-            writer.release()

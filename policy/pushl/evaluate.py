@@ -5,9 +5,9 @@ states, at most ``max_steps`` control steps, stop early on success; success
 rate = fraction of episodes that end in success; score = mean over episodes of
 the maximum reward.
 
-Policies plug in through :class:`Policy` (``reset()`` once per episode,
-``act(obs, env)`` returns one target (2,) or a chunk (k, 2) of targets, sim
-units, executed in order) and :func:`load_policy`.
+Policies plug in through :class:`policy.pushl.policy.Policy` (``reset()`` once per
+episode, ``act(obs, env)`` returns one target (2,) or a chunk (k, 2) of targets, sim
+units, executed in order) and :func:`policy.pushl.policy.load_policy`.
 """
 
 from __future__ import annotations
@@ -15,57 +15,19 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.env import ARENA_HI, ARENA_LO, STATE_DIM, PushLEnv
+from policy.pushl.env import PushLEnv
+from policy.pushl.policy import Policy, load_policy  # noqa: F401  (re-exported: the CLI and tests load from here)
+from policy.pushl.task import ARENA_HI, ARENA_LO, STATE_DIM
 from s2r.core.errors import S2RError
 
 #: The seed's test seeds.
 TEST_SEEDS: tuple[int, ...] = tuple(range(100000, 100050))
 DEFAULT_MAX_STEPS = 500
-
-
-@runtime_checkable
-class Policy(Protocol):
-    """A Push-L controller.
-
-    ``reset()`` is called at the start of every episode. ``act(obs, env)``
-    gets the (30,) observation and the env (read-only use: a policy must not
-    step it) and returns the pusher target (u, v) in sim units, or a chunk
-    (k, 2) of targets executed one per control step.
-    """
-
-    def reset(self) -> None: ...
-
-    def act(self, obs: NDArray[np.float64], env: PushLEnv) -> ArrayLike: ...
-
-
-def load_policy(spec: str) -> Policy:
-    """A policy from a spec string.
-
-    ``"expert"`` -> the scripted expert (:class:`policy.pushl.expert.ExpertPolicy`);
-    a path to a ``.pt`` checkpoint -> ``policy.diffusion.load_policy_from_checkpoint(path)``.
-    """
-    if spec == "expert":
-        from policy.pushl.expert import ExpertPolicy
-
-        return ExpertPolicy()
-    path = Path(spec)
-    if path.suffix == ".pt":
-        if not path.is_file():
-            raise S2RError(f"policy checkpoint {path} does not exist")
-        try:
-            from policy.diffusion import load_policy_from_checkpoint  # type: ignore[attr-defined]
-        except ImportError as exc:
-            raise S2RError(
-                f"cannot load checkpoint {path}: policy.diffusion.load_policy_from_checkpoint "
-                f"is not available ({exc})"
-            ) from exc
-        return load_policy_from_checkpoint(str(path))
-    raise S2RError(f"unknown policy {spec!r}: expected 'expert' or a path to a .pt checkpoint")
 
 
 @dataclass

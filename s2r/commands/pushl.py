@@ -135,7 +135,8 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from policy.pushl.env import PushLEnv, write_video
+    from policy.pushl.env import PushLEnv
+    from policy.pushl.render import write_video
     from policy.pushl.evaluate import load_policy, run_episode
 
     policy = load_policy(args.policy)

@@ -24,7 +24,7 @@ def _record(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig) if args.rig else None
     truth = None
     if args.source == "synthetic":
-        from policy.pushl.env import reset_state
+        from policy.pushl.task import reset_state
         from s2r.loop.session import SessionConfig, SyntheticSession
 
         session = SyntheticSession(SessionConfig(policy="expert"))

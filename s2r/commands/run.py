@@ -12,7 +12,7 @@ from s2r.commands._util import print_json
 
 
 def _initial_states(args: argparse.Namespace) -> list[tuple[str, np.ndarray]]:
-    from policy.pushl.env import reset_state
+    from policy.pushl.task import reset_state
     from policy.pushl.evaluate import load_named_init_states
 
     if args.init_states:

@@ -1,8 +1,8 @@
 """Emulate the simulation's pusher dynamics on the real arm.
 
 The policy was trained with a pusher that follows each target through the
-simulation's PD law (SPEC section 3): 10 substeps of dt = 0.01 s with
-``v += (k_p (a - p) - k_v v) dt``, ``p += v dt``. Sending the raw 10 Hz target to
+simulation's PD law (SPEC section 3; :func:`policy.pushl.task.pd_velocity`): 10 substeps
+of dt = 0.01 s with ``v += (k_p (a - p) - k_v v) dt``, ``p += v dt``. Sending the raw 10 Hz target to
 the robot would give a different pusher path (the arm's own servo lag), so the
 bridge integrates the same law here and streams the resulting 100 Hz waypoints
 to the robot. Units: sim units and seconds (the caller maps waypoints to world).
@@ -15,15 +15,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from policy.pushl.task import CONTROL_HZ, PUSHER_KP, PUSHER_KV, SIM_HZ, pd_velocity
+
 
 @dataclass
 class PusherModelConfig:
-    """PD constants of the simulated pusher (SPEC section 3)."""
+    """PD constants of the simulated pusher (SPEC section 3; defaults: the task's)."""
 
-    k_p: float = 100.0
-    k_v: float = 20.0
-    dt: float = 0.01
-    substeps: int = 10
+    k_p: float = PUSHER_KP
+    k_v: float = PUSHER_KV
+    dt: float = 1.0 / SIM_HZ
+    substeps: int = SIM_HZ // CONTROL_HZ
     #: Re-synchronise to the measured pusher when the emulated one is farther than this (sim units).
     resync_distance: float = 5.0
 
@@ -59,7 +61,7 @@ class PusherModel:
         out = np.empty((c.substeps, 2))
         p, v = self.p, self.v
         for i in range(c.substeps):
-            v = v + (c.k_p * (a - p) - c.k_v * v) * c.dt
+            v = pd_velocity(p, v, a, c.k_p, c.k_v, c.dt)
             p = p + v * c.dt
             out[i] = p
         self.p, self.v = p, v

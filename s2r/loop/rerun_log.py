@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from perception.viz import RerunLogger
-from policy.pushl.env import observation_from_state
+from policy.pushl.task import observation_from_state
 from transforms.rig import Rig
 
 

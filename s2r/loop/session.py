@@ -52,7 +52,7 @@ class SessionConfig:
 
 def resolve_policy(spec: str):
     """``"expert"`` or a checkpoint path -> a Push-L policy; a clear error when missing."""
-    from policy.pushl.evaluate import load_policy
+    from policy.pushl.policy import load_policy
 
     if spec != "expert" and not Path(spec).is_file():
         hint = " (the shipped checkpoint; train one with `s2r policy train` or use --policy expert)" if Path(spec) == DEFAULT_POLICY else ""

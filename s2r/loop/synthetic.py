@@ -22,7 +22,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.env import PushLEnv, evaluate_poses
+from policy.pushl.env import PushLEnv
+from policy.pushl.task import evaluate_poses
 from s2r.recording import CameraFrame, MultiViewFrame
 from transforms.blocks import BLOCK_NAMES
 from transforms.rig import Rig

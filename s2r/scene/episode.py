@@ -19,8 +19,8 @@ from transforms.sim_mapping import SimMapping
 
 def reset_sim_state(seed: int) -> NDArray[np.float64]:
     """The Push-L initial state (8,) ``[u0 v0 th0 u1 v1 th1 au av]`` (sim units) of ``seed``
-    (SPEC section 3; :func:`policy.pushl.env.reset_state`)."""
-    from policy.pushl.env import reset_state
+    (SPEC section 3; :func:`policy.pushl.task.reset_state`)."""
+    from policy.pushl.task import reset_state
 
     return np.asarray(reset_state(int(seed)), dtype=float)
 

@@ -1,0 +1,167 @@
+"""The Push-L task (SPEC section 3), without its simulator: walls, goals, scoring, the state
+and observation layouts, the reset distribution and the pusher's PD law.
+
+This module imports no physics engine: the real-table loop uses it alone. The pymunk
+simulation is :mod:`policy.pushl.env`, its drawing and video writer :mod:`policy.pushl.render`.
+
+Frame and units: the sim plane, (u, v) in sim units (1 unit = 1 mm with the
+default :class:`transforms.sim_mapping.SimMapping`), workspace [0, 512]^2; an
+angle theta (radians) turns +u towards +v. A block pose (u, v, theta) is its
+**body origin** (the block frame of :mod:`transforms.blocks`), never its
+centre of gravity.
+
+State vector (8,): ``[u0, v0, theta0, u1, v1, theta1, agent_u, agent_v]``
+(block L0, block L1, pusher centre). Angles are the raw body angles (not
+wrapped) so that a state read back and set again is the same state.
+
+Observation (30,), float64:
+    ``obs[0:14]``  L0 keypoints ``transforms.blocks.keypoints_at("L0", pose)``
+                   flattened row-major: (k0u, k0v, k1u, k1v, ..., k6u, k6v);
+    ``obs[14:28]`` the same for L1;
+    ``obs[28:30]`` pusher centre (u, v).
+
+Action: the absolute pusher target (u, v) in sim units. One control step
+(:data:`CONTROL_HZ`) runs :data:`SIM_HZ` / :data:`CONTROL_HZ` substeps of
+dt = 1 / :data:`SIM_HZ` s with the PD law of :func:`pd_velocity`
+(``v += (100 (a - p) + 20 (0 - v)) dt``).
+
+Scoring (our reading of SPEC section 3, see :func:`evaluate_poses`):
+    overlap(j, i) = area(block j ∩ goal i) for the four (block, goal) pairs;
+    overlap_i     = overlap(L0, i) + overlap(L1, i)   (goal i covered by either block,
+                    so the blocks may swap goals);
+    success       = overlap_0 + overlap_1 > 0.9 (area(goal 0) + area(goal 1));
+    reward        = clip((overlap_0 / area(goal 0) + overlap_1 / area(goal 1)) / 1.8, 0, 1).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, TypeVar
+
+import numpy as np
+import shapely.geometry as sg
+from numpy.typing import ArrayLike, NDArray
+
+from transforms.blocks import BLOCK_NAMES, BLOCKS, keypoints_at, outline_at
+
+#: The four static walls (endpoints in sim units) and their radius.
+WALLS: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = (
+    ((5.0, 506.0), (5.0, 5.0)),
+    ((5.0, 5.0), (506.0, 5.0)),
+    ((506.0, 5.0), (506.0, 506.0)),
+    ((5.0, 506.0), (506.0, 506.0)),
+)
+WALL_RADIUS = 2.0
+#: The walls' centre lines (sim units): the arena is [ARENA_LO, ARENA_HI]^2.
+ARENA_LO = min(c for seg in WALLS for p in seg for c in p)
+ARENA_HI = max(c for seg in WALLS for p in seg for c in p)
+
+#: Length of the state vector and of the observation.
+STATE_DIM = 8
+OBS_DIM = 30
+#: Success threshold on the summed coverage (fraction of the summed goal areas).
+SUCCESS_FRACTION = 0.9
+#: Divisor of the summed per-goal coverage in the reward.
+REWARD_DIVISOR = 1.8
+
+
+#: Physics and control rates (Hz) and the pusher's PD gains (1/s^2, 1/s).
+SIM_HZ = 100
+CONTROL_HZ = 10
+PUSHER_KP = 100.0
+PUSHER_KV = 20.0
+
+V = TypeVar("V", float, NDArray[np.float64])
+
+
+def pd_velocity(p: V, v: V, target: V, k_p: float, k_v: float, dt: float) -> V:
+    """The pusher's velocity after one substep of the PD law: ``v + (k_p (a - p) - k_v v) dt``.
+
+    ``p``, ``v``, ``target``: one coordinate (float) or (u, v) arrays, sim units and
+    units/s; ``k_p`` (1/s^2), ``k_v`` (1/s), ``dt`` (s). The position then moves by
+    ``v dt`` (pymunk's integration; :class:`s2r.loop.pusher_model.PusherModel` does the same).
+    """
+    return v + (k_p * (target - p) - k_v * v) * dt
+
+
+def _polygon(name: str, pose: ArrayLike) -> sg.Polygon:
+    return sg.Polygon(outline_at(name, pose))
+
+
+#: Goal polygons and areas (sim units^2), in BLOCK_NAMES order.
+GOAL_POSES: tuple[tuple[float, float, float], ...] = tuple(BLOCKS[n].goal for n in BLOCK_NAMES)
+GOAL_POLYGONS: tuple[sg.Polygon, ...] = tuple(_polygon(n, BLOCKS[n].goal) for n in BLOCK_NAMES)
+GOAL_AREAS: tuple[float, ...] = tuple(float(g.area) for g in GOAL_POLYGONS)
+
+
+def evaluate_poses(poses: ArrayLike) -> dict[str, Any]:
+    """Score block poses (2, 3) = [[u0, v0, theta0], [u1, v1, theta1]] (sim units, rad).
+
+    Returns a dict with ``reward`` (float in [0, 1]), ``success`` (bool),
+    ``coverage`` (summed overlap / summed goal area, in [0, 1] unless the blocks
+    overlap each other), ``overlaps`` ((2, 2) list, [block j][goal i] areas in
+    sim units^2) and ``goal_coverage`` (per goal i: overlap_i / area(goal i)).
+    """
+    P = np.asarray(poses, dtype=float).reshape(2, 3)
+    blocks = [_polygon(n, P[j]) for j, n in enumerate(BLOCK_NAMES)]
+    ov = [[float(b.intersection(g).area) for g in GOAL_POLYGONS] for b in blocks]
+    per_goal = [ov[0][i] + ov[1][i] for i in range(2)]
+    total = per_goal[0] + per_goal[1]
+    goal_total = GOAL_AREAS[0] + GOAL_AREAS[1]
+    cov_i = [per_goal[i] / GOAL_AREAS[i] for i in range(2)]
+    reward = float(np.clip((cov_i[0] + cov_i[1]) / REWARD_DIVISOR, 0.0, 1.0))
+    return {
+        "reward": reward,
+        "success": bool(total > SUCCESS_FRACTION * goal_total),
+        "coverage": total / goal_total,
+        "overlaps": ov,
+        "goal_coverage": cov_i,
+    }
+
+
+def observation_from_state(state: ArrayLike) -> NDArray[np.float64]:
+    """The (30,) observation (see module doc) of a state vector (8,)."""
+    s = np.asarray(state, dtype=float).reshape(STATE_DIM)
+    kp0 = keypoints_at("L0", s[0:3]).reshape(-1)
+    kp1 = keypoints_at("L1", s[3:6]).reshape(-1)
+    return np.concatenate([kp0, kp1, s[6:8]])
+
+
+def reset_state(seed: int) -> NDArray[np.float64]:
+    """The initial state (8,) that SPEC section 3 draws for ``seed`` (before the settling step).
+
+    Seeds > 50: ``RandomState(seed).randn() * 2 pi - pi`` is the angle of both
+    blocks; then, from a fresh ``RandomState(seed)``, scalar draws in this
+    order: agent u, agent v = randint(50, 450); L0 u, L0 v, L1 u, L1 v =
+    randint(100, 400).
+
+    Seeds <= 50 (blocks pressed to a wall): ``rs = RandomState(seed)``; agent
+    u, v = randint(50, 450) as above; then for L0 then L1: u = randint(u_lo,
+    u_hi), v = randint(v_lo, v_hi) from the wall's ranges, both blocks at the
+    wall's angle (seed 19 has its own ranges). These (u, v) are body origins:
+    the angle is set first (the project's convention, not the seed's legacy
+    order).
+    """
+    seed = int(seed)
+    if seed > 50:
+        angle = float(np.random.RandomState(seed).randn() * 2 * np.pi - np.pi)
+        rs = np.random.RandomState(seed)
+        au, av = rs.randint(50, 450), rs.randint(50, 450)
+        b = [rs.randint(100, 400) for _ in range(4)]
+        return np.array([b[0], b[1], angle, b[2], b[3], angle, au, av], dtype=float)
+    if seed == 19:
+        (ulo, uhi), (vlo, vhi), angle = (60, 450), (430, 450), -math.pi / 2
+    else:
+        (ulo, uhi), (vlo, vhi), angle = {
+            0: ((45, 60), (45, 470), 0.0),
+            1: ((455, 470), (45, 470), math.pi / 2),
+            2: ((55, 470), (55, 60), math.pi),
+            3: ((45, 470), (455, 470), -math.pi / 2),
+        }[seed % 4]
+    rs = np.random.RandomState(seed)
+    au, av = rs.randint(50, 450), rs.randint(50, 450)
+    out = []
+    for _ in range(2):
+        out += [rs.randint(ulo, uhi), rs.randint(vlo, vhi), angle]
+    return np.array(out + [au, av], dtype=float)
+
