@@ -62,6 +62,6 @@ def test_foundation_imports_nothing_from_the_project():
 
 
 def test_the_reader_sees_imports():
-    # the rule is only as good as the import reader: it must see nested and relative imports
-    found = dict((m, n) for n, m in _imports(ROOT / "s2r" / "loop" / "session.py"))
+    # the rule is only as good as the import reader: it must see imports inside functions too
+    found = dict((m, n) for n, m in _imports(ROOT / "s2r" / "loop" / "real.py"))
     assert "s2r.core.errors" in found and "perception.estimator" in found

@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 
 from s2r.defaults import default_rig
+from s2r.loop.command import Commander
 from s2r.loop.runner import ClosedLoop, LoopConfig
 from s2r.recording import CameraFrame, MultiViewFrame
 from s2r.robot.ik import PusherIK
 from s2r.robot.kinematics import get_kinematics
 from s2r.robot.safety import SafetyConfig, SafetyEnvelope
-from transforms.rigid import apply, invert
+from transforms.rigid import apply
 
 STATE = np.array([200.0, 300.0, 0.3, 330.0, 180.0, -1.0, 256.0, 420.0])
 
@@ -89,8 +90,7 @@ def parts():
     rig = default_rig()
     kin = get_kinematics(rig.tcp_offset_m)
     ik = PusherIK(kin=kin)
-    p_base = apply(invert(rig.T_world_base), rig.sim_mapping.sim_to_world_point(STATE[6:8]))
-    q0 = ik.solve(p_base, None).q
+    q0 = Commander(rig.sim_mapping, rig.T_world_base, kin, ik, safety=None).cold_q(STATE[6:8])
     return rig, kin, ik, q0
 
 
@@ -111,7 +111,7 @@ def test_pusher_in_observation_comes_from_fk_and_reaches_target(parts):
     assert out.steps == 20 and out.clamped_commands == 0
     assert np.allclose(policy.obs[0][28:30], STATE[6:8], atol=1e-6)  # FK of the start joints
     # the arm followed the emulated sim pusher: after 2 s of PD it sits on the target
-    assert np.allclose(loop.pusher_sim(robot.get_q()), (266.0, 410.0), atol=0.05)
+    assert np.allclose(loop.commander.pusher_uv(robot.get_q()), (266.0, 410.0), atol=0.05)
     # the block keypoints in the observation are the perceived poses mapped to sim
     from policy.pushl.task import observation_from_state
 
@@ -142,7 +142,7 @@ def test_fast_target_is_clamped_to_the_speed_limit(parts):
     loop, robot, _, safety = _loop(parts, target=(256.0 + 200.0, 420.0), steps=3)
     out = loop.run_episode()
     assert out.clamped_commands == 3
-    tips = [apply(rig.T_world_base, loop.kin.pusher_fk(q)[:3, 3]) for q in robot.sent]
+    tips = [apply(rig.T_world_base, loop.commander.kin.pusher_fk(q)[:3, 3]) for q in robot.sent]
     speeds = np.linalg.norm(np.diff(tips, axis=0), axis=1) / 0.01
     assert speeds.max() <= safety.config.max_tip_speed_mps + 1e-3
 

@@ -42,6 +42,10 @@ class DiffusionPolicy:
             replaces ``model.cfg`` (the model is this policy's from then on).
     """
 
+    #: ``act`` reads only the observation: the closed loop builds no simulator for it
+    #: (:func:`policy.pushl.policy.uses_env`).
+    uses_env = False
+
     def __init__(
         self,
         model: DiffusionPolicyModel,

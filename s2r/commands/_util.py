@@ -41,3 +41,17 @@ def print_json(obj: Any) -> None:
     """Print ``obj`` as one JSON document on stdout."""
     json.dump(to_jsonable(obj), sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+def parse_serials(text: str) -> dict[str, str]:
+    """``--serials "cam0=123,cam1=456"`` -> ``{"cam0": "123", "cam1": "456"}`` (camera name ->
+    RealSense serial)."""
+    from s2r.core.errors import S2RError
+
+    out = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        if "=" not in item:
+            raise S2RError(f"--serials: expected NAME=SERIAL items separated by commas, got {item!r}")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out

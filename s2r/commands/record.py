@@ -29,14 +29,14 @@ def _record(args: argparse.Namespace) -> int:
 
         session = SyntheticSession(SessionConfig(policy="expert"))
         state = reset_state(args.seed)
-        session.table.reset(state, session.start_q(state))
+        session.start(state)
         source = session.table
         truth = session.table
         close = session.close
     elif args.source == "realsense":
         if not args.serials:
             raise S2RError("--source realsense needs --serials cam0=SERIAL,...")
-        from s2r.loop.session import parse_serials
+        from s2r.commands._util import parse_serials
 
         source = RealSenseCameras(parse_serials(args.serials), rig=rig)
         close = source.close

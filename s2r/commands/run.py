@@ -138,7 +138,8 @@ def _run_real(args: argparse.Namespace) -> int:
     """``--scene real`` (RealSense + UR5e or dry run) and ``--scene playback`` (a recording, dry run)."""
     from s2r.core.errors import S2RError
     from s2r.loop.cameras import RealSenseCameras, RecordingPlayback
-    from s2r.loop.session import build_loop, check_start_height, parse_serials
+    from s2r.commands._util import parse_serials
+    from s2r.loop.real import build_loop, check_start_height
     from transforms.rig import load_rig
 
     if not args.rig:

@@ -1,8 +1,15 @@
-"""The closed loop, one control step at a time.
+"""The closed loop, one control step at a time: capture -> observe -> plan -> command ->
+send -> score.
 
-capture -> perception -> sim-frame observation -> policy (a new chunk when the last is
-used up) -> pusher emulation (the sim's PD law, 10 substeps) -> world -> safety ->
-base -> IK (warm) -> joint checks -> robot.
+- capture: a multi-view frame from the camera source; perception estimates the block
+  poses in ``world``;
+- observe (:class:`s2r.loop.observation.Observer`): world poses -> the sim-frame state
+  and observation;
+- plan (:class:`s2r.loop.plan.Planner`): the policy's next target (a new chunk when the
+  last is used up);
+- command (:class:`s2r.loop.command.Commander`): pusher emulation (the sim's PD law,
+  10 substeps) -> world -> safety -> base -> IK (warm) -> joint checks;
+- send: the joint commands to the robot; score: the true (synthetic) or perceived state.
 
 The pusher position in the observation comes from the robot's joints through FK,
 never from vision. A frame older than ``max_frame_age_s`` is not acted on: the robot
@@ -14,31 +21,24 @@ motion excluded).
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Callable
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from policy.pushl.env import PushLEnv, observation_from_state
-from s2r.core.errors import S2RError, SafetyError
+from policy.pushl.task import evaluate_poses
+from s2r.core.errors import S2RError
 from s2r.loop.cameras import EndOfStream
+from s2r.loop.command import Commander, RobotLike
 from s2r.loop.latency import StageTimer
-from s2r.loop.pusher_model import PusherModel, PusherModelConfig
+from s2r.loop.observation import Observer
+from s2r.loop.plan import Planner
 from s2r.recording import MultiViewFrame
-from transforms.blocks import BLOCK_NAMES
 from transforms.rig import Rig
-from transforms.rigid import apply, invert
 
 log = logging.getLogger("s2r.loop")
-
-
-class RobotLike(Protocol):
-    def get_q(self) -> NDArray[np.float64]: ...
-
-    def servo_q(self, q: ArrayLike, duration: float) -> None: ...
 
 
 @dataclass
@@ -142,186 +142,89 @@ class ClosedLoop:
     ) -> None:
         if rig.T_world_base is None:
             raise S2RError(f"{rig.source}: the rig has no robot.T_world_base: calibrate the robot base first")
-        self.rig, self.cameras, self.robot = rig, cameras, robot
-        self.estimator, self.policy, self.ik, self.kin, self.safety = estimator, policy, ik, kinematics, safety
-        self.config = config or LoopConfig()
+        self.rig, self.cameras, self.robot, self.estimator = rig, cameras, robot, estimator
+        self.config = c = config or LoopConfig()
         self.clock, self.truth, self.on_step = clock, truth, on_step
-        self.mapping = rig.sim_mapping
-        self.T_world_base = rig.T_world_base
-        self.T_base_world = invert(rig.T_world_base)
-        self.pusher = PusherModel(PusherModelConfig(dt=self.config.control_dt / 10))
-        self.plan_env = PushLEnv()
+        self.observer = Observer(rig.sim_mapping, c.max_lost_steps)
+        self.planner = Planner(policy)
+        self.commander = Commander(rig.sim_mapping, rig.T_world_base, kinematics, ik, safety,
+                                   control_dt=c.control_dt, emulate_pusher=c.emulate_pusher)
         self.timer = StageTimer()
         #: True for robots that stream in the background and return from servo_q at once
         #: (the real UR5e): the loop then paces the 100 Hz waypoints in wall-clock time.
         self.realtime = bool(getattr(getattr(robot, "config", None), "threaded", False))
 
-    # -- pieces ----------------------------------------------------------------------------
-    def pusher_sim(self, q: ArrayLike) -> NDArray[np.float64]:
-        """Pusher tip (u, v) in sim units from joint angles (FK -> base -> world -> sim)."""
-        p_base = self.kin.pusher_fk(q)[:3, 3]
-        return self.mapping.world_to_sim_xy(apply(self.T_world_base, p_base)[:2])
-
-    def joints_for_sim_point(self, uv: ArrayLike, q_init: ArrayLike | None) -> NDArray[np.float64]:
-        """IK for a sim point at push height (cold when ``q_init`` is None)."""
-        p_world = self.mapping.sim_to_world_point(np.asarray(uv, dtype=float))
-        p_base = apply(self.T_base_world, p_world)
-        return self.ik.solve(p_base, q_init).q
-
-    # -- episode ---------------------------------------------------------------------------
     def run_episode(self) -> EpisodeOutcome:
-        from policy.pushl.env import evaluate_poses
-
-        cfg = self.config
-        self.policy.reset()
+        """One episode from the robot's current joints, until success (when
+        ``stop_on_success``), ``max_steps`` or a stop condition (see ``status``)."""
+        cfg, timer = self.config, self.timer
+        self.planner.reset()
         if hasattr(self.estimator, "reset"):
             self.estimator.reset()
-        if hasattr(self.safety, "reset"):
-            self.safety.reset()
-        q = np.asarray(self.robot.get_q(), dtype=float)
-        self.pusher.reset(self.pusher_sim(q))
-        queue: list[NDArray[np.float64]] = []
-        last_pose: dict[str, NDArray[np.float64]] = {}
-        lost_run = {b: 0 for b in BLOCK_NAMES}
-        lost_total = {b: 0 for b in BLOCK_NAMES}
-        records: list[StepRecord] = []
-        clamped = stale = 0
-        max_reward, final_reward, success, status = 0.0, 0.0, False, "max_steps"
-        err_t, err_yaw = [], []
-        step = 0
-        while step < cfg.max_steps:
+        self.observer.reset()
+        self.commander.reset(np.asarray(self.robot.get_q(), dtype=float))
+        out = EpisodeOutcome(success=False, steps=0, max_reward=0.0, final_reward=0.0, status="max_steps")
+        while out.steps < cfg.max_steps:
             try:
-                with self.timer.stage("capture"):
+                with timer.stage("capture"):
                     frame: MultiViewFrame = self.cameras.capture()
             except EndOfStream as exc:
                 log.info("%s", exc)
-                status = "end_of_stream"
+                out.status = "end_of_stream"
                 break
-            age = self.clock() - frame.stamp
-            if age > cfg.max_frame_age_s:
-                stale += 1
-                log.warning("frame %d is %.3f s old (> %.3f s): not acted on", frame.index, age, cfg.max_frame_age_s)
-                if stale > 50:
-                    status = "stale_frames"
+            if self._stale(frame, out):
+                if out.stale_frames > 50:
+                    out.status = "stale_frames"
                     break
                 continue
-            true_at_capture = self.truth() if self.truth is not None else None
+            truth = self.truth() if self.truth is not None else None
             t_loop0 = time.perf_counter()
-            with self.timer.stage("perception"):
+            with timer.stage("perception"):
                 est = self.estimator.estimate(frame)
-            with self.timer.stage("observation"):
+            with timer.stage("observation"):
                 q = np.asarray(self.robot.get_q(), dtype=float)
-                agent = self.pusher_sim(q)
-                state = np.zeros(8)
-                found = {}
-                for k, b in enumerate(BLOCK_NAMES):
-                    e = est.get(b)
-                    ok = e is not None and bool(e.found)
-                    found[b] = ok
-                    if ok:
-                        last_pose[b] = self.mapping.world_to_sim_pose2d(e.pose2d)
-                        lost_run[b] = 0
-                    else:
-                        lost_run[b] += 1
-                        lost_total[b] += 1
-                    if b not in last_pose:
-                        status = f"block {b} not found in the first frame"
-                        break
-                    state[3 * k : 3 * k + 3] = last_pose[b]
-                if status.startswith("block"):
+                agent = self.commander.pusher_uv(q)
+                state, found, status = self.observer.update(est, agent, truth)
+                if status:
+                    out.status = status
                     break
-                if max(lost_run.values()) > cfg.max_lost_steps:
-                    status = "blocks lost: " + ", ".join(b for b, n in lost_run.items() if n > cfg.max_lost_steps)
-                    break
-                state[6:8] = agent
-                obs = observation_from_state(state)
-                if true_at_capture is not None:
-                    for k, b in enumerate(BLOCK_NAMES):
-                        if found[b]:
-                            d = state[3 * k : 3 * k + 2] - true_at_capture[3 * k : 3 * k + 2]
-                            err_t.append(float(np.linalg.norm(d)) * self.mapping.scale * 1e3)
-                            dy = (state[3 * k + 2] - true_at_capture[3 * k + 2] + math.pi) % (2 * math.pi) - math.pi
-                            err_yaw.append(abs(math.degrees(dy)))
-            with self.timer.stage("policy"):
-                if not queue:
-                    self.plan_env.set_state(state)
-                    chunk = np.asarray(self.policy.act(obs, self.plan_env), dtype=float).reshape(-1, 2)
-                    if len(chunk) == 0:
-                        raise S2RError("policy returned an empty action chunk")
-                    queue = list(chunk)
-                target = np.asarray(queue.pop(0), dtype=float)
-            with self.timer.stage("ik"):
-                self.pusher.sync(agent)
-                wps = self.pusher.waypoints(target) if cfg.emulate_pusher else np.repeat(target[None], 10, axis=0)
-                q_cmds = []
-                q_prev = q
-                step_clamped = False
-                t_now = self.clock()
-                for i, wp in enumerate(wps):
-                    p_world = self.mapping.sim_to_world_point(wp)
-                    res = self.safety.check_target_world(p_world, t_now + (i + 1) * cfg.control_dt / len(wps))
-                    step_clamped |= bool(res.clamped)
-                    p_base = apply(self.T_base_world, res.value)
-                    sol = self.ik.solve(p_base, q_prev)
-                    jres = self.safety.check_joints(sol.q, None, q_prev)
-                    step_clamped |= bool(jres.clamped)
-                    q_cmds.append(jres.value)
-                    q_prev = jres.value
-                if step_clamped:
-                    clamped += 1
-                    # the emulated pusher follows what is really sent
-                    self.pusher.reset(self.pusher_sim(q_prev))
-            self.timer.add("loop", (time.perf_counter() - t_loop0) * 1e3)
-            with self.timer.stage("robot"):
-                dt_wp = cfg.control_dt / len(q_cmds)
-                t_wp = time.perf_counter()
-                for i, qc in enumerate(q_cmds):
-                    self.robot.servo_q(qc, dt_wp)
-                    if self.realtime:
-                        # a background-streaming robot returns at once: pace the waypoints
-                        delay = t_wp + (i + 1) * dt_wp - time.perf_counter()
-                        if delay > 0:
-                            time.sleep(delay)
-            step += 1
-            true_state = self.truth() if self.truth is not None else None
-            if true_state is not None:
-                score = evaluate_poses(np.asarray(true_state)[:6].reshape(2, 3))
-            else:
-                score = evaluate_poses(state[:6].reshape(2, 3))
-            rec = StepRecord(step, frame.stamp, state.copy(), target.copy(), found, step_clamped,
-                             None if true_state is None else np.asarray(true_state).copy())
-            records.append(rec)
+                obs = self.observer.observation(state)
+            with timer.stage("policy"):
+                target = self.planner.target(state, obs)
+            with timer.stage("ik"):
+                q_cmds, clamped = self.commander.joints(self.commander.waypoints(target, agent), q, self.clock())
+            timer.add("loop", (time.perf_counter() - t_loop0) * 1e3)
+            with timer.stage("robot"):
+                self.commander.send(self.robot, q_cmds, cfg.control_dt, self.realtime)
+            out.steps += 1
+            out.clamped_commands += int(clamped)
+            true_state = None if self.truth is None else np.asarray(self.truth()).copy()
+            rec = StepRecord(out.steps, frame.stamp, state.copy(), target.copy(), found, clamped, true_state)
+            out.records.append(rec)
             if self.on_step is not None:
                 self.on_step(rec, frame, est)
-            max_reward = max(max_reward, float(score["reward"]))
-            final_reward = float(score["reward"])
-            if score["success"]:
-                success = True
-                if cfg.stop_on_success:
-                    status = "success"
-                    break
-        return EpisodeOutcome(
-            success=success,
-            steps=step,
-            max_reward=max_reward,
-            final_reward=final_reward,
-            status=status if not success else "success",
-            records=records,
-            latency=self.timer.summary(),
-            clamped_commands=clamped,
-            stale_frames=stale,
-            lost_block_steps=lost_total,
-            perception_error=_error_summary(err_t, err_yaw),
-        )
+            if self._score(state if true_state is None else true_state, out) and cfg.stop_on_success:
+                break
+        out.status = "success" if out.success else out.status
+        out.latency = timer.summary()
+        out.lost_block_steps = dict(self.observer.lost_total)
+        out.perception_error = self.observer.perception_error()
+        return out
 
+    def _stale(self, frame: MultiViewFrame, out: EpisodeOutcome) -> bool:
+        """Is the frame too old (by the loop's clock) to act on? Counts it in ``out``."""
+        age = self.clock() - frame.stamp
+        if age <= self.config.max_frame_age_s:
+            return False
+        out.stale_frames += 1
+        log.warning("frame %d is %.3f s old (> %.3f s): not acted on", frame.index, age, self.config.max_frame_age_s)
+        return True
 
-def _error_summary(err_mm: list[float], err_deg: list[float]) -> dict[str, float]:
-    if not err_mm:
-        return {}
-    a, b = np.asarray(err_mm), np.asarray(err_deg)
-    return {
-        "trans_err_mm_median": float(np.median(a)),
-        "trans_err_mm_p95": float(np.percentile(a, 95)),
-        "yaw_err_deg_median": float(np.median(b)),
-        "yaw_err_deg_p95": float(np.percentile(b, 95)),
-    }
+    @staticmethod
+    def _score(state: NDArray[np.float64], out: EpisodeOutcome) -> bool:
+        """Score the block poses of ``state`` (8,) into ``out``; True on success."""
+        score = evaluate_poses(np.asarray(state)[:6].reshape(2, 3))
+        out.max_reward = max(out.max_reward, float(score["reward"]))
+        out.final_reward = float(score["reward"])
+        out.success |= bool(score["success"])
+        return bool(score["success"])

@@ -1,30 +1,26 @@
 """Build and run closed-loop episodes on the synthetic table (``s2r run --scene synthetic``).
 
 One episode: place the blocks and the pusher at an initial Push-L state, put the arm
-there by a cold IK solve, then run :class:`s2r.loop.runner.ClosedLoop` with the
-synthetic table as camera source and robot, scored on the table's true state.
+there by a cold IK solve (:meth:`s2r.loop.command.Commander.cold_q`), then run
+:class:`s2r.loop.runner.ClosedLoop` with the synthetic table as camera source and robot,
+scored on the table's true state. The real table: :mod:`s2r.loop.real`.
 """
 
 from __future__ import annotations
 
 import logging
-import os
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Sequence
+from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import numpy as np
-from numpy.typing import NDArray
 
-from s2r.defaults import FIXTURES
-from s2r.core.errors import S2RError
+from s2r.loop.command import Commander
+from s2r.loop.plan import DEFAULT_POLICY, resolve_policy
 from s2r.loop.runner import ClosedLoop, EpisodeOutcome, LoopConfig
 from s2r.loop.synthetic import SyntheticTable, SyntheticTableConfig
 
 log = logging.getLogger("s2r.loop")
 
-#: The shipped policy checkpoint, the closed loop's default.
-DEFAULT_POLICY = FIXTURES / "policy" / "ours.pt"
 #: Default episode when no seed is given: the first of the seed's test seeds.
 DEFAULT_SEED = 100000
 
@@ -48,16 +44,6 @@ class SessionConfig:
     arm: str = "servo"
     #: Render shadows of the key light (realistic; about twice the rendering time).
     shadows: bool = True
-
-
-def resolve_policy(spec: str):
-    """``"expert"`` or a checkpoint path -> a Push-L policy; a clear error when missing."""
-    from policy.pushl.policy import load_policy
-
-    if spec != "expert" and not Path(spec).is_file():
-        hint = " (the shipped checkpoint; train one with `s2r policy train` or use --policy expert)" if Path(spec) == DEFAULT_POLICY else ""
-        raise S2RError(f"policy checkpoint {spec} does not exist{hint}")
-    return load_policy(spec)
 
 
 class SyntheticSession:
@@ -97,18 +83,18 @@ class SyntheticSession:
         else:
             self.estimator = BlockPoseEstimator(self.rig)
         self.loop_config = LoopConfig(max_steps=c.max_steps)
+        #: For the start poses (cold IK); each episode's loop has its own.
+        self.commander = Commander(self.rig.sim_mapping, self.rig.T_world_base, self.kin, self.ik, self.safety)
 
-    def start_q(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Arm joints with the pusher tip at the state's agent position, push height (cold IK)."""
-        from transforms.rigid import apply, invert
-
-        p_world = self.rig.sim_mapping.sim_to_world_point(state[6:8])
-        p_base = apply(invert(self.rig.T_world_base), p_world)
-        return self.ik.solve(p_base, None).q
+    def start(self, state: Sequence[float]) -> None:
+        """Put the table at a Push-L state (8,), sim units, with the arm's pusher tip at the
+        state's agent position at push height (a cold IK solve)."""
+        s = np.asarray(state, dtype=float).reshape(8)
+        self.table.reset(s, self.commander.cold_q(s[6:8]))
 
     def run_episode(self, state: Sequence[float], on_step: Callable[..., None] | None = None) -> EpisodeOutcome:
-        s = np.asarray(state, dtype=float).reshape(8)
-        self.table.reset(s, self.start_q(s))
+        """One closed-loop episode from ``state`` (8,), sim units."""
+        self.start(state)
         loop = ClosedLoop(
             self.rig,
             self.table,
@@ -127,66 +113,3 @@ class SyntheticSession:
 
     def close(self) -> None:
         self.table.close()
-
-
-# --------------------------------------------------------------------------------------------
-# Real table (RealSense + UR5e) and recording playback
-def parse_serials(text: str) -> dict[str, str]:
-    """``"cam0=123,cam1=456"`` -> ``{"cam0": "123", "cam1": "456"}``."""
-    out = {}
-    for item in filter(None, (t.strip() for t in text.split(","))):
-        if "=" not in item:
-            raise S2RError(f"--serials: expected NAME=SERIAL items separated by commas, got {item!r}")
-        k, v = item.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
-
-
-def check_start_height(rig, kin, q: NDArray[np.float64], tol_m: float = 0.005) -> None:
-    """Refuse to start unless the pusher tip is at push height (the loop never descends
-    onto the table by itself: jog the pusher down in a free spot first)."""
-    from transforms.rigid import apply
-
-    tip = apply(rig.T_world_base, kin.pusher_fk(q)[:3, 3])
-    z = rig.sim_mapping.push_height
-    if abs(tip[2] - z) > tol_m:
-        raise S2RError(
-            f"the pusher tip is at z = {tip[2]:.4f} m in world, expected the push height {z:.4f} m "
-            f"(+- {tol_m * 1000:.0f} mm): jog it down beside the blocks, then start again"
-        )
-
-
-def build_loop(
-    rig,
-    cameras: Any,
-    robot: Any,
-    policy_spec: str,
-    clock: Callable[[], float],
-    max_steps: int = 500,
-    max_frame_age_s: float = 0.25,
-    safety_mode: str = "clamp",
-    truth: Callable[[], NDArray[np.float64]] | None = None,
-    on_step: Callable[..., None] | None = None,
-) -> ClosedLoop:
-    """A :class:`ClosedLoop` for any camera source and robot interface."""
-    from perception.estimator import BlockPoseEstimator
-    from s2r.robot.ik import PusherIK
-    from s2r.robot.kinematics import get_kinematics
-    from s2r.robot.safety import SafetyConfig, SafetyEnvelope
-
-    kin = get_kinematics(rig.tcp_offset_m)
-    safety = SafetyEnvelope(SafetyConfig(workspace=rig.workspace, mode=safety_mode), T_world_base=rig.T_world_base)
-    return ClosedLoop(
-        rig,
-        cameras,
-        robot,
-        BlockPoseEstimator(rig),
-        resolve_policy(policy_spec),
-        PusherIK(kin=kin),
-        kin,
-        safety,
-        LoopConfig(max_steps=max_steps, max_frame_age_s=max_frame_age_s),
-        clock=clock,
-        truth=truth,
-        on_step=on_step,
-    )
