@@ -10,7 +10,7 @@ Entities (world frame, metres, z up):
 - ``quality/<block>/fitness|rmse_mm``: scalars
 
 Timelines: ``frame`` (sequence) and ``stamp`` (seconds). The file is written to a
-temporary name and renamed on :meth:`RerunLogger.close`.
+temporary name and renamed on :meth:`RerunLogger.close` (:func:`s2r.core.atomic.atomic_path`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from s2r.core.atomic import atomic_path
 from transforms.blocks import BLOCK_HEIGHT_M, BLOCKS
 from transforms.rig import Rig
 
@@ -46,8 +47,8 @@ class RerunLogger:
 
         self.rr = rr
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.name}.tmp")
+        self._stack = contextlib.ExitStack()
+        self._tmp = self._stack.enter_context(atomic_path(self.path, suffix=".rrd.tmp"))
         self.rec = rr.RecordingStream("s2r_estimate")
         self.rec.save(str(self._tmp))
         self.rig = rig
@@ -112,7 +113,7 @@ class RerunLogger:
         self._closed = True
         self.rec.flush()
         self.rec.disconnect()
-        os.replace(self._tmp, self.path)
+        self._stack.close()  # atomic rename
         return self.path
 
     def abort(self) -> None:
@@ -122,5 +123,4 @@ class RerunLogger:
         self._closed = True
         with contextlib.suppress(Exception):
             self.rec.disconnect()
-        with contextlib.suppress(FileNotFoundError):
-            self._tmp.unlink()
+        self._stack.__exit__(RuntimeError, RuntimeError("aborted"), None)  # drops the temporary file
