@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from transforms.frame_graph import FrameGraph
 from transforms.rig import CameraModel, Rig
 from transforms.rigid import apply, invert, rigid_problem
+from transforms.sim_mapping import wrap_angle
 
 #: Round-trip tolerance (m): anything above is a failure (floating-point error is ~1e-16).
 ROUNDTRIP_TOL_M = 1e-9
@@ -164,7 +165,7 @@ def check_rig(rig: Rig, n_samples: int = 200, seed: int = 0) -> RigCheckReport:
     errors["sim_world_base_world_sim"] = float(np.max(np.linalg.norm(uv_back - uv, axis=1)) * m.scale)
     pose = np.hstack([uv, theta])
     pose_back = m.world_to_sim_pose2d(m.sim_to_world_pose2d(pose))
-    dth = np.abs((pose_back[:, 2] - pose[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    dth = np.abs(wrap_angle(pose_back[:, 2] - pose[:, 2]))
     errors["sim_pose2d_roundtrip"] = float(
         max(np.max(np.linalg.norm(pose_back[:, :2] - uv, axis=1)) * m.scale, np.max(dth) * 0.1)
     )  # 0.1 m lever arm converts the angle error to metres at a block's size

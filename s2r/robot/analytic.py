@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from s2r.robot.dh import UR5E_A, UR5E_D
+from transforms.sim_mapping import wrap_angle
 
 _D1, _, _, _D4, _D5, _D6 = UR5E_D
 _A2, _A3 = UR5E_A[1], UR5E_A[2]
@@ -84,7 +85,7 @@ def ur_ik_analytic(
                 t4 = phi - t2 - t3
                 Q[:, i, j, k] = np.stack([t1, t2, t3, t4, t5, t6], axis=1)
                 valid[:, i, j, k] = ok1 & ok3
-    Q = (Q + np.pi) % (2 * np.pi) - np.pi
+    Q = wrap_angle(Q)
     return Q.reshape(B, 8, 6), valid.reshape(B, 8)
 
 
@@ -138,9 +139,5 @@ def ur_ik_analytic_one(
             for t3 in (base3, -base3):
                 t2 = math.atan2(qy, qx) - math.atan2(_A3 * math.sin(t3), _A2 + _A3 * math.cos(t3))
                 t4 = phi - t2 - t3
-                out.append(tuple(_wrap(v) for v in (t1, t2, t3, t4, t5, t6)))
+                out.append(tuple(wrap_angle(v) for v in (t1, t2, t3, t4, t5, t6)))
     return out, (0.0 if out else float(excess))
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi

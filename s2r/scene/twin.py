@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from s2r.scene.scene import HOME_Q, SynthScene
 from transforms.rigid import invert, make_T, rotation_about_z
+from transforms.sim_mapping import wrap_angle
 
 #: Joint speed limit (rad/s), 180 deg/s.
 QD_MAX = math.pi
@@ -72,7 +73,7 @@ def solve_ik(
         if n > 0.5:
             dq *= 0.5 / n
         q = q + dq
-    q = (q + np.pi) % (2 * np.pi) - np.pi
+    q = wrap_angle(q)
     return q, err
 
 
