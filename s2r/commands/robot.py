@@ -60,8 +60,9 @@ def cmd_ik(args: argparse.Namespace) -> int:
         assert rig is not None
         if rig.T_world_base is None:
             raise S2RError(f"{rig.source}: no robot.T_world_base; cannot map a world target to the robot base")
-        T = rig.T_world_base
-        p_base = T[:3, :3].T @ (target - T[:3, 3])
+        from transforms.rigid import apply, invert
+
+        p_base = apply(invert(rig.T_world_base), target)
     else:
         p_base = target
     res = solve_ik(p_base, q_init, cfg)

@@ -32,6 +32,7 @@ from s2r.core.errors import S2RError
 from s2r.robot.analytic import ur_ik_analytic_one
 from s2r.robot.dh import UR5E_A, UR5E_D
 from s2r.robot.kinematics import UR5eKinematics, get_kinematics
+from transforms.rigid import apply, invert
 
 #: Reference posture for cold starts: elbow up, wrist down, pusher above the workspace
 #: centre of the default rig (base x = 0.55 m, z = 0.08 m), tool pointing down.
@@ -319,22 +320,17 @@ class PusherIK:
         return IKResult(q, T, ep, ez, iters, (time.perf_counter() - t0) * 1e3, method, candidates)
 
 
-_SOLVERS: dict[int, PusherIK] = {}
-
-
 def solve_ik(
     target_base: ArrayLike, q_init: ArrayLike | None = None, config: IKConfig | None = None
 ) -> IKResult:
-    """Solve pusher-tip IK (see :class:`PusherIK.solve`). ``target_base``: (3,) m in the
+    """Solve pusher-tip IK once (see :class:`PusherIK.solve`). ``target_base``: (3,) m in the
     controller base frame; ``q_init``: current joints (rad) or None for a cold start.
-    Raises :class:`S2RError` when the target is unreachable."""
-    if config is None:
-        solver = _SOLVERS.get(0)
-        if solver is None:
-            solver = _SOLVERS[0] = PusherIK()
-    else:
-        solver = PusherIK(config)
-    return solver.solve(target_base, q_init)
+    Raises :class:`S2RError` when the target is unreachable.
+
+    A one-off solve (the CLI): it builds a :class:`PusherIK` (~0.1 ms; the kinematic model
+    itself is shared, :func:`s2r.robot.kinematics.get_kinematics`). Code that solves
+    repeatedly holds its own :class:`PusherIK`, as the closed loop does."""
+    return PusherIK(config).solve(target_base, q_init)
 
 
 def solve_ik_world(
@@ -345,7 +341,5 @@ def solve_ik_world(
 ) -> IKResult:
     """:func:`solve_ik` for a target in ``world`` (m); the tool axis stays ``config.tool_axis``
     in base (for a level base, straight down in world too)."""
-    T = np.asarray(T_world_base, dtype=float)
-    p = np.asarray(target_world, dtype=float).reshape(3)
-    p_base = T[:3, :3].T @ (p - T[:3, 3])
+    p_base = apply(invert(T_world_base), np.asarray(target_world, dtype=float).reshape(3))
     return solve_ik(p_base, q_init, config)

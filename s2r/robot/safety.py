@@ -25,6 +25,7 @@ from s2r.defaults import TCP_OFFSET_M
 from s2r.core.errors import SafetyError
 from s2r.robot.dh import Q_LOWER, Q_UPPER, QD_MAX
 from transforms.rig import Rig, WorkspaceBox
+from transforms.rigid import apply, invert
 
 logger = logging.getLogger("s2r.robot.safety")
 
@@ -129,12 +130,20 @@ class SafetyEnvelope:
         raise SafetyError(f"{kind} command refused: " + "; ".join(msgs))
 
     def world_to_base(self, p_world: ArrayLike) -> NDArray[np.float64]:
-        T = self.T_world_base
-        return T[:3, :3].T @ (np.asarray(p_world, dtype=float).reshape(3) - T[:3, 3])
+        """A point (3,) in ``world`` (m) -> ``base`` (m)."""
+        return apply(invert(self.T_world_base), np.asarray(p_world, dtype=float).reshape(3))
 
     def base_to_world(self, p_base: ArrayLike) -> NDArray[np.float64]:
-        T = self.T_world_base
-        return T[:3, :3] @ np.asarray(p_base, dtype=float).reshape(3) + T[:3, 3]
+        """A point (3,) in ``base`` (m) -> ``world`` (m)."""
+        return apply(self.T_world_base, np.asarray(p_base, dtype=float).reshape(3))
+
+    def tip_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The allowed pusher-tip box in ``world`` (m): the workspace box with its z range
+        narrowed to the tip height range; ``(lo, hi)``, each (3,)."""
+        c = self.config
+        lo = np.array([c.workspace.min[0], c.workspace.min[1], max(c.workspace.min[2], c.tip_z_min_m)])
+        hi = np.array([c.workspace.max[0], c.workspace.max[1], min(c.workspace.max[2], c.tip_z_max_m)])
+        return lo, hi
 
     # ------------------------------------------------------------------------------
     def check_target_world(self, p_world: ArrayLike, t: float | None = None) -> CheckResult:
@@ -146,8 +155,7 @@ class SafetyEnvelope:
             self._violation("target", np.atleast_1d(req), [f"target must be 3 finite coordinates, got {req.tolist()}"])
         p = req.copy()
         msgs: list[str] = []
-        lo = np.array([c.workspace.min[0], c.workspace.min[1], max(c.workspace.min[2], c.tip_z_min_m)])
-        hi = np.array([c.workspace.max[0], c.workspace.max[1], min(c.workspace.max[2], c.tip_z_max_m)])
+        lo, hi = self.tip_bounds()
         for i, ax in enumerate("xyz"):
             if p[i] < lo[i] or p[i] > hi[i]:
                 bound = lo[i] if p[i] < lo[i] else hi[i]
@@ -241,8 +249,7 @@ class SafetyEnvelope:
 
         c = self.config
         p = self.base_to_world(pusher_fk(q, c.tcp_offset_m)[:3, 3])
-        lo = np.array([c.workspace.min[0], c.workspace.min[1], max(c.workspace.min[2], c.tip_z_min_m)])
-        hi = np.array([c.workspace.max[0], c.workspace.max[1], min(c.workspace.max[2], c.tip_z_max_m)])
+        lo, hi = self.tip_bounds()
         out = []
         for i, ax in enumerate("xyz"):
             if p[i] < lo[i] - 1e-9 or p[i] > hi[i] + 1e-9:
