@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from policy.pushl.env import PushLEnv
 from policy.pushl.policy import Policy, load_policy  # noqa: F401  (re-exported: the CLI and tests load from here)
-from policy.pushl.task import ARENA_HI, ARENA_LO, STATE_DIM
+from policy.pushl.task import ARENA_HI, ARENA_LO, STATE_DIM, summarize_episodes
 from s2r.core.errors import S2RError
 
 #: The seed's test seeds.
@@ -182,9 +182,9 @@ def evaluate_policy(
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on seeds (default :data:`TEST_SEEDS`) or on explicit initial states.
 
-    Returns ``success_rate``, ``mean_score`` (mean of per-episode max reward),
-    ``mean_steps`` (all episodes), ``mean_steps_success``, ``episodes`` (count),
-    ``episodes_block_left_arena`` (episodes in which a block was squeezed through a wall:
+    Returns the statistics of :func:`policy.pushl.task.summarize_episodes` (``episodes``,
+    ``successes``, ``success_rate``, ``mean_score``, ``mean_steps``, ``mean_steps_success``),
+    ``max_steps``, ``episodes_block_left_arena`` (episodes in which a block was squeezed through a wall:
     see :attr:`EpisodeResult.block_left_arena`) and ``per_episode`` (list of :meth:`EpisodeResult.summary`).
     """
     env = PushLEnv()
@@ -205,15 +205,9 @@ def evaluate_policy(
         if progress:
             ok = sum(x.success for x in results)
             it.set_postfix(success=f"{ok}/{len(results)}")  # type: ignore[attr-defined]
-    n = max(1, len(results))
-    succ = [r for r in results if r.success]
-    return {
-        "episodes": len(results),
+    per_episode = [r.summary() for r in results]
+    return summarize_episodes(per_episode) | {
         "max_steps": max_steps,
-        "success_rate": len(succ) / n,
-        "mean_score": float(np.mean([r.max_reward for r in results])) if results else 0.0,
-        "mean_steps": float(np.mean([r.steps for r in results])) if results else 0.0,
-        "mean_steps_success": float(np.mean([r.steps for r in succ])) if succ else None,
         "episodes_block_left_arena": sum(r.block_left_arena for r in results),
-        "per_episode": [r.summary() for r in results],
+        "per_episode": per_episode,
     }

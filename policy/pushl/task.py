@@ -36,7 +36,7 @@ Scoring (our reading of SPEC section 3, see :func:`evaluate_poses`):
 from __future__ import annotations
 
 import math
-from typing import Any, TypeVar
+from typing import Any, Mapping, Sequence, TypeVar
 
 import numpy as np
 import shapely.geometry as sg
@@ -165,3 +165,23 @@ def reset_state(seed: int) -> NDArray[np.float64]:
         out += [rs.randint(ulo, uhi), rs.randint(vlo, vhi), angle]
     return np.array(out + [au, av], dtype=float)
 
+
+
+def summarize_episodes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The seed's evaluation statistics (SPEC section 3) over per-episode summaries, each
+    with ``success`` (bool), ``max_reward`` (float) and ``steps`` (int).
+
+    Returns ``episodes`` (count), ``successes``, ``success_rate`` (fraction of episodes that
+    end in success), ``mean_score`` (mean of the per-episode maximum reward), ``mean_steps``
+    (all episodes) and ``mean_steps_success`` (successful ones; None without any).
+    """
+    ok = [e for e in episodes if e["success"]]
+    n = len(episodes)
+    return {
+        "episodes": n,
+        "successes": len(ok),
+        "success_rate": len(ok) / max(1, n),
+        "mean_score": float(np.mean([e["max_reward"] for e in episodes])) if n else 0.0,
+        "mean_steps": float(np.mean([e["steps"] for e in episodes])) if n else 0.0,
+        "mean_steps_success": float(np.mean([e["steps"] for e in ok])) if ok else None,
+    }

@@ -93,13 +93,10 @@ def _run(args: argparse.Namespace) -> int:
         if logger is not None:
             logger.close()
         session.close()
+    from policy.pushl.task import summarize_episodes
+
     loop_ms = [o.latency.get("loop", {}).get("median_ms", np.nan) for _, _, o in results] or [np.nan]
-    summary = {
-        "episodes": len(results),
-        "successes": int(sum(o.success for _, _, o in results)),
-        "success_rate": float(np.mean([o.success for _, _, o in results])) if results else 0.0,
-        "mean_score": float(np.mean([o.max_reward for _, _, o in results])) if results else 0.0,
-        "mean_steps": float(np.mean([o.steps for _, _, o in results])) if results else 0.0,
+    summary = summarize_episodes([o.summary() for _, _, o in results]) | {
         "loop_latency_ms_median": float(np.nanmedian(loop_ms)),
         "policy": cfg.policy,
         "physics": cfg.physics,
