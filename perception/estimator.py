@@ -336,11 +336,15 @@ class BlockPoseEstimator:
         return out
 
 
+#: Registration targets by (block, scale, spacing). A process-wide cache is the right design
+#: here: a target is a pure function of its key, never changed once built (its lookup grid
+#: is built before it is stored), and costs ~1 s; every estimator of a process (one per
+#: rig, per episode or per test) shares it. Nothing else is kept in it.
 _TARGETS: dict[tuple[str, float, float], ModelTarget] = {}
 
 
 def _target(name: str, scale: float, spacing: float) -> ModelTarget:
-    """Registration target of a block, built once per process (the lookup grid takes ~1 s)."""
+    """Registration target of a block, built once per process (see :data:`_TARGETS`)."""
     key = (name, float(scale), float(spacing))
     if key not in _TARGETS:
         t = ModelTarget(block_model(name, scale, spacing))
