@@ -34,10 +34,7 @@ import numpy as np
 from policy.pushl.env import PushLConfig
 from policy.pushl.evaluate import TEST_SEEDS, EpisodeResult, run_episode
 from s2r.core.errors import S2RError
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
+from transforms.sim_mapping import wrap_angle
 
 
 class _GiveUp(Exception):
@@ -70,7 +67,7 @@ def _episode(seed: int, max_steps: int) -> dict[str, Any] | None:
     T = r.steps
     states = r.states[:T]
     poses = states[:, :6].copy()
-    poses[:, [2, 5]] = _wrap(poses[:, [2, 5]])
+    poses[:, [2, 5]] = wrap_angle(poses[:, [2, 5]])
     return {
         "seed": seed,
         "init_state": r.init_state,
@@ -83,10 +80,15 @@ def _episode(seed: int, max_steps: int) -> dict[str, Any] | None:
     }
 
 
+#: The expert of this (worker) process. A per-process cache is the right design here: the
+#: pool's workers are forked and get only (seed, max_steps) per task, so each builds its
+#: expert once, on its first episode, and reuses it (``reset()`` per episode); with
+#: ``workers=1`` the episodes run in this process with the same single expert.
 _POLICY = None
 
 
 def _worker_policy():
+    """This process's expert (see :data:`_POLICY`)."""
     global _POLICY
     if _POLICY is None:
         from policy.pushl.expert import ExpertPolicy
