@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perception.config import HueRange
+from transforms.sim_mapping import wrap_angle
 
 
 def to_hsv(color_rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -116,7 +117,7 @@ def propose_hue_range(
     """
     h = hsv_pixels[:, 0].astype(float) * (2 * np.pi / 180.0)
     mean = np.arctan2(np.sin(h).mean(), np.cos(h).mean())
-    dev = np.abs((h - mean + np.pi) % (2 * np.pi) - np.pi) * (180.0 / (2 * np.pi))
+    dev = np.abs(wrap_angle(h - mean)) * (180.0 / (2 * np.pi))
     half = float(np.quantile(dev, coverage)) + margin
     c = mean * 180.0 / (2 * np.pi) % 180.0
     s_min = max(40.0, float(np.quantile(hsv_pixels[:, 1], 0.02)) * 0.8)
