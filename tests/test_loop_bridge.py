@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -177,3 +178,26 @@ assert not bad, bad
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        cwd=Path(__file__).resolve().parent.parent)
     assert r.returncode == 0, r.stderr
+
+
+# -- real-table assembly helpers ----------------------------------------------------------
+def test_start_height_check(robot_parts):
+    from s2r.core.errors import S2RError
+    from s2r.loop.real import check_start_height
+
+    rig, kin, _ = robot_parts
+    cmd = _commander(robot_parts)
+    check_start_height(rig, kin, cmd.cold_q([256.0, 300.0]))  # at push height: no error
+    high = replace(rig.sim_mapping, push_height=rig.sim_mapping.push_height + 0.02)
+    q_high = Commander(high, rig.T_world_base, kin, cmd.ik, None).cold_q([256.0, 300.0])
+    with pytest.raises(S2RError, match="jog it down"):
+        check_start_height(rig, kin, q_high)
+
+
+def test_parse_serials():
+    from s2r.commands._util import parse_serials
+    from s2r.core.errors import S2RError
+
+    assert parse_serials(" cam0=123, cam1 = 456,") == {"cam0": "123", "cam1": "456"}
+    with pytest.raises(S2RError, match="NAME=SERIAL"):
+        parse_serials("cam0:123")
