@@ -172,6 +172,10 @@ p = Planner(Learned())
 p.reset()
 s = reset_state(100000)
 p.target(s, observation_from_state(s))
+
+import s2r.commands.run as run  # the CLI's dispatch to the real / playback scene
+run._run_real = lambda args: 0
+assert s2r.cli.main(["run", "--scene", "playback"]) == 0
 bad = [m for m in ("pymunk", "mujoco") if m in sys.modules]
 assert not bad, bad
 """

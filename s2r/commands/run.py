@@ -28,7 +28,6 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from s2r.core.errors import S2RError
-    from s2r.loop.session import SessionConfig, SyntheticSession
 
     if args.max_steps < 1:
         raise S2RError(f"--max-steps must be at least 1, got {args.max_steps}")
@@ -38,6 +37,8 @@ def _run(args: argparse.Namespace) -> int:
         raise S2RError(f"--max-tip-speed must be positive m/s, got {args.max_tip_speed}")
     if args.scene != "synthetic":
         return _run_real(args)
+    from s2r.loop.session import SessionConfig, SyntheticSession  # the simulators: synthetic table only
+
     episodes = _initial_states(args)
     cams = tuple(c.strip() for c in args.cameras.split(",") if c.strip()) if args.cameras else None
     if cams is not None:
