@@ -411,7 +411,7 @@ COORD = ANY_FLOAT | st.floats(-0.5, 0.5)
        mode=st.sampled_from(["clamp", "refuse"]), yaw=st.floats(0.0, 2 * math.pi),
        base_xy=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)))
 def test_no_target_leaves_the_safety_envelope(cmds, mode, yaw, base_xy):
-    from s2r.errors import SafetyError
+    from s2r.core.errors import SafetyError
     from s2r.robot.safety import SafetyConfig, SafetyEnvelope
 
     c, s = math.cos(yaw), math.sin(yaw)
@@ -446,7 +446,7 @@ LIMITS = ("tip_z_min_m", "min_base_radius_m", "max_tip_speed_mps", "max_tip_step
 @settings(max_examples=200, deadline=None)
 @given(name=st.sampled_from(LIMITS), value=ANY_FLOAT)
 def test_safety_limits_must_be_finite_and_positive(name, value):
-    from s2r.errors import SafetyError
+    from s2r.core.errors import SafetyError
     from s2r.robot.safety import SafetyConfig
 
     try:

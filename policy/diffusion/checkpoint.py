@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from s2r.atomic import atomic_path
-from s2r.errors import ConfigError
+from s2r.core.atomic import atomic_path
+from s2r.core.errors import ConfigError
 
 FORMAT = "s2r.policy_checkpoint"
 VERSION = 1

@@ -37,7 +37,8 @@ import numpy as np
 import shapely.geometry as sg
 from numpy.typing import NDArray
 
-from policy.pushl.env import PushLConfig, PushLEnv, evaluate_poses
+from policy.pushl.env import PushLConfig, PushLEnv
+from policy.pushl.task import evaluate_poses, pd_velocity
 from policy.pushl.expert import (
     AGENT_MAX,
     AGENT_MIN,
@@ -66,7 +67,7 @@ def pd_lag_seconds(config: PushLConfig | None = None) -> float:
     for _ in range(400):
         x += 1.0
         for _ in range(n):
-            v += (cfg.k_p * (x - p) - cfg.k_v * v) * dt
+            v = pd_velocity(p, v, x, cfg.k_p, cfg.k_v, dt)
             p += v * dt
     return (x - p) / v
 

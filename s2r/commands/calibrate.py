@@ -9,7 +9,7 @@ from pathlib import Path
 
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json, to_jsonable
-from s2r.errors import ConfigError
+from s2r.core.errors import ConfigError
 
 
 def _board_placement_from_file(path: str, reference_view: int):
@@ -17,7 +17,7 @@ def _board_placement_from_file(path: str, reference_view: int):
     (4x4), the ``truth.yaml`` of ``s2r synth calib`` (or its folder), or a bare 4x4 list."""
     import numpy as np
 
-    from s2r.yaml_file import load_yaml
+    from s2r.core.yaml_file import load_yaml
     from transforms.rigid import validate_rigid
 
     p = Path(path)
@@ -84,7 +84,7 @@ def _intrinsics(args: argparse.Namespace) -> int:
     from calib.capture import load_capture
     from calib.intrinsics import IntrinsicsConfig, calibrate_intrinsics, load_realsense_json
     from calib.pipeline import detect_capture
-    from s2r.atomic import write_text_atomic
+    from s2r.core.atomic import write_text_atomic
     from transforms.rig import CameraModel
 
     if args.realsense:
@@ -170,7 +170,7 @@ def _extrinsics(args: argparse.Namespace) -> int:
     from calib.capture import load_capture
     from calib.extrinsics import ExtrinsicsConfig
     from calib.pipeline import RigCalibConfig, calibrate_rig
-    from s2r.atomic import write_text_atomic
+    from s2r.core.atomic import write_text_atomic
     from transforms.rig import load_rig, save_rig
 
     T_world_board = _world_board(args)  # before any work: a bad placement is refused at once

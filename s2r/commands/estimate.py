@@ -52,7 +52,7 @@ def register(subparsers: Any) -> None:
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
 
     for opt, path in (("--out", args.out), ("--rrd", args.rrd)):
         if path is not None and at.same_file(path, args.recording):
@@ -92,7 +92,7 @@ def cmd_colors(args: argparse.Namespace) -> int:
     from perception.cloud import CameraGeometry, backproject_pixels, block_crop_bounds
     from perception.config import default_hue_range
     from perception.segment import propose_colors
-    from s2r.errors import ConfigError
+    from s2r.core.errors import ConfigError
     from s2r.recording import RecordingReader
     from transforms.blocks import BLOCK_NAMES
 

@@ -120,7 +120,7 @@ def _eval(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from policy.diffusion.checkpoint import export_checkpoint
     from s2r.argtypes import same_file
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
 
     if same_file(args.checkpoint, args.out):
         raise S2RError(f"--out {args.out} is the --checkpoint itself; choose another output file")

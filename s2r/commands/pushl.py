@@ -9,8 +9,8 @@ from typing import Any
 
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
-from s2r.errors import S2RError
-from s2r.json_file import load_json
+from s2r.core.errors import S2RError
+from s2r.core.json_file import load_json
 
 
 def register(subparsers: Any) -> None:
@@ -143,7 +143,8 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from policy.pushl.env import PushLEnv, write_video
+    from policy.pushl.env import PushLEnv
+    from policy.pushl.render import write_video
     from policy.pushl.evaluate import load_policy, run_episode
 
     policy = load_policy(args.policy)

@@ -13,7 +13,7 @@ from s2r.commands._util import print_json
 def _record(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
     from s2r.loop.cameras import RealSenseCameras, RecordingPlayback
     from s2r.recording import RecordingWriter
     from transforms.rig import load_rig
@@ -27,19 +27,19 @@ def _record(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig) if args.rig else None
     truth = None
     if args.source == "synthetic":
-        from policy.pushl.env import reset_state
+        from policy.pushl.task import reset_state
         from s2r.loop.session import SessionConfig, SyntheticSession
 
         session = SyntheticSession(SessionConfig(policy="expert"))
         state = reset_state(args.seed)
-        session.table.reset(state, session.start_q(state))
+        session.start(state)
         source = session.table
         truth = session.table
         close = session.close
     elif args.source == "realsense":
         if not args.serials:
             raise S2RError("--source realsense needs --serials cam0=SERIAL,...")
-        from s2r.loop.session import parse_serials
+        from s2r.commands._util import parse_serials
 
         source = RealSenseCameras(parse_serials(args.serials), rig=rig)
         close = source.close

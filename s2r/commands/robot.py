@@ -10,7 +10,7 @@ import numpy as np
 
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
-from s2r.errors import S2RError
+from s2r.core.errors import S2RError
 
 #: Pusher tip offsets accepted along tool z (m): the pusher sticks out of the flange.
 TCP_OFFSET = at.float_in(0.0, 0.5, lo_open=True, unit="m")
@@ -54,8 +54,9 @@ def cmd_ik(args: argparse.Namespace) -> int:
         assert rig is not None
         if rig.T_world_base is None:
             raise S2RError(f"{rig.source}: no robot.T_world_base; cannot map a world target to the robot base")
-        T = rig.T_world_base
-        p_base = T[:3, :3].T @ (target - T[:3, 3])
+        from transforms.rigid import apply, invert
+
+        p_base = apply(invert(rig.T_world_base), target)
     else:
         p_base = target
     res = solve_ik(p_base, q_init, cfg)

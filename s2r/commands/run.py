@@ -13,7 +13,7 @@ from s2r.commands._util import print_json
 
 
 def _initial_states(args: argparse.Namespace) -> list[tuple[str, np.ndarray]]:
-    from policy.pushl.env import reset_state
+    from policy.pushl.task import reset_state
     from policy.pushl.evaluate import load_named_init_states
 
     if args.init_states:
@@ -28,8 +28,7 @@ def _initial_states(args: argparse.Namespace) -> list[tuple[str, np.ndarray]]:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from s2r.errors import S2RError
-    from s2r.loop.session import SessionConfig, SyntheticSession
+    from s2r.core.errors import S2RError
 
     if args.max_steps < 1:
         raise S2RError(f"--max-steps must be at least 1, got {args.max_steps}")
@@ -41,6 +40,8 @@ def _run(args: argparse.Namespace) -> int:
         raise S2RError(f"--seed {args.seed} with {args.episodes or 1} episodes passes the largest seed {at.SEED_MAX}")
     if args.scene != "synthetic":
         return _run_real(args)
+    from s2r.loop.session import SessionConfig, SyntheticSession  # the simulators: synthetic table only
+
     episodes = _initial_states(args)
     cams = tuple(c.strip() for c in args.cameras.split(",") if c.strip()) if args.cameras else None
     if cams is not None:
@@ -99,13 +100,10 @@ def _run(args: argparse.Namespace) -> int:
             # a stopped run (Ctrl-C, an error) still leaves a complete .rrd that says so
             logger.close(note=f"run stopped after {len(results)} of {len(episodes)} episodes" if stopped else None)
         session.close()
+    from policy.pushl.task import summarize_episodes
+
     loop_ms = [o.latency.get("loop", {}).get("median_ms", np.nan) for _, _, o in results] or [np.nan]
-    summary = {
-        "episodes": len(results),
-        "successes": int(sum(o.success for _, _, o in results)),
-        "success_rate": float(np.mean([o.success for _, _, o in results])) if results else 0.0,
-        "mean_score": float(np.mean([o.max_reward for _, _, o in results])) if results else 0.0,
-        "mean_steps": float(np.mean([o.steps for _, _, o in results])) if results else 0.0,
+    summary = summarize_episodes([o.summary() for _, _, o in results]) | {
         "loop_latency_ms_median": float(np.nanmedian(loop_ms)),
         "policy": cfg.policy,
         "physics": cfg.physics,
@@ -135,16 +133,17 @@ def _make_robot(spec: str, rig, q0=None):
         robot = URRTDERobot(RTDEConfig(host=spec[3:]), envelope=envelope)
         robot.connect()
         return robot
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
 
     raise S2RError(f"--robot {spec!r}: expected 'dry-run' or 'ur:HOST' (e.g. ur:192.168.1.10)")
 
 
 def _run_real(args: argparse.Namespace) -> int:
     """``--scene real`` (RealSense + UR5e or dry run) and ``--scene playback`` (a recording, dry run)."""
-    from s2r.errors import S2RError
+    from s2r.core.errors import S2RError
     from s2r.loop.cameras import RealSenseCameras, RecordingPlayback
-    from s2r.loop.session import build_loop, check_start_height, parse_serials
+    from s2r.commands._util import parse_serials
+    from s2r.loop.real import build_loop, check_start_height
     from transforms.rig import load_rig
 
     if not args.rig:

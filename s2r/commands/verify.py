@@ -45,7 +45,7 @@ def _rig(args: argparse.Namespace) -> int:
     with RecordingReader(args.recording) as reader:
         bad = [i for i in frames or [] if i >= len(reader)]
         if bad:
-            from s2r.errors import S2RError
+            from s2r.core.errors import S2RError
 
             raise S2RError(f"--frames {','.join(map(str, bad))}: out of range; {args.recording} has {len(reader)} "
                            f"frames (0 to {len(reader) - 1})")
