@@ -19,8 +19,8 @@ import re
 from pathlib import Path
 from typing import Callable, Sequence
 
-#: Seeds accepted everywhere (numpy's ``RandomState`` / ``default_rng`` range).
-SEED_MAX = 2**32 - 1
+from s2r.core.seeds import SEED_MAX  # seeds accepted everywhere (numpy RandomState range)
+
 
 #: A token that is a number, or a comma list of numbers, even when it starts with "-".
 NUMBER_TOKEN = re.compile(

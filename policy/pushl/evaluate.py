@@ -130,7 +130,7 @@ def run_episode(
 
 def parse_seed_range(text: str) -> list[int]:
     """``"A-B"`` (inclusive) or ``"A,B,C"`` -> list of seeds."""
-    from s2r.argtypes import SEED_MAX
+    from s2r.core.seeds import SEED_MAX
 
     try:
         if "-" in text.strip().lstrip("-"):
