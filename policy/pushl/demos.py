@@ -60,8 +60,8 @@ class _Impatient:
         return self.expert.act(obs, env)
 
 
-def _episode(seed: int, max_steps: int) -> dict[str, Any] | None:
-    pol = _Impatient(_worker_policy(), int(0.56 * max_steps))
+def _episode(seed: int, max_steps: int, expert: str = "expert", replan_every: int | None = None) -> dict[str, Any] | None:
+    pol = _Impatient(_worker_policy(expert, replan_every), int(0.56 * max_steps))
     try:
         r: EpisodeResult = run_episode(pol, seed=seed, max_steps=max_steps)
     except _GiveUp:
@@ -88,22 +88,22 @@ def _episode(seed: int, max_steps: int) -> dict[str, Any] | None:
 #: pool's workers are forked and get only (seed, max_steps) per task, so each builds its
 #: expert once, on its first episode, and reuses it (``reset()`` per episode); with
 #: ``workers=1`` the episodes run in this process with the same single expert.
-_POLICY = None
+_POLICY: dict = {}
 
 
-def _worker_policy():
-    """This process's expert (see :data:`_POLICY`)."""
-    global _POLICY
-    if _POLICY is None:
-        from policy.pushl.expert import ExpertPolicy
+def _worker_policy(expert: str = "expert", replan_every: int | None = None):
+    """This process's expert of that kind (see :data:`_POLICY`)."""
+    key = (expert, replan_every)
+    if key not in _POLICY:
+        from policy.pushl.policy import load_expert
 
-        _POLICY = ExpertPolicy()
-    return _POLICY
+        _POLICY[key] = load_expert(expert, replan_every)
+    return _POLICY[key]
 
 
-def _run(args: tuple[int, int]) -> tuple[int, dict[str, Any] | None]:
-    seed, max_steps = args
-    return seed, _episode(seed, max_steps)
+def _run(args: tuple) -> tuple[int, dict[str, Any] | None]:
+    seed, max_steps, expert, replan_every = args
+    return seed, _episode(seed, max_steps, expert, replan_every)
 
 
 def generate_demos(
@@ -114,8 +114,12 @@ def generate_demos(
     max_steps: int = 500,
     progress: bool = True,
     checkpoint_every: int = 20,
+    expert: str = "expert",
+    replan_every: int | None = None,
 ) -> dict[str, Any]:
     """Run the expert from ``seed_start`` upwards until ``episodes`` successes; write them to ``out``.
+
+    ``expert`` / ``replan_every``: the demonstrator (:func:`policy.pushl.policy.load_expert`).
 
     The file is (re)written atomically every ``checkpoint_every`` new demonstrations,
     so an interrupted run leaves a valid, smaller file.
@@ -129,11 +133,14 @@ def generate_demos(
         raise S2RError(f"--workers must be >= 1, got {workers}")
     test = set(TEST_SEEDS)
 
-    def seeds() -> Iterator[tuple[int, int]]:
+    load_expert_check = _worker_policy(expert, replan_every)  # a bad expert name fails here, before any work
+    del load_expert_check
+
+    def seeds() -> Iterator[tuple]:
         s = seed_start
         while True:
             if s not in test:
-                yield (s, max_steps)
+                yield (s, max_steps, expert, replan_every)
             s += 1
 
     results: list[dict[str, Any]] = []
@@ -161,7 +168,7 @@ def generate_demos(
                 if checkpoint_every and len(results) % checkpoint_every == 0 and len(results) < episodes:
                     part = sorted(results, key=lambda r: r["seed"])
                     write_demos(out, part, seed_start=seed_start, attempted=attempted, max_steps=max_steps,
-                                partial=True)
+                                expert=expert, replan_every=replan_every, partial=True)
             if bar is not None:
                 bar.set_postfix(tried=attempted, ok=f"{len(results) / attempted:.0%}")
             if len(results) >= episodes:
@@ -177,7 +184,8 @@ def generate_demos(
         if bar is not None:
             bar.close()
     results.sort(key=lambda r: r["seed"])
-    write_demos(out, results, seed_start=seed_start, attempted=attempted, max_steps=max_steps)
+    write_demos(out, results, seed_start=seed_start, attempted=attempted, max_steps=max_steps,
+                expert=expert, replan_every=replan_every)
     p = Path(out)
     return {
         "path": str(p),
@@ -194,8 +202,13 @@ def write_demos(out: str | os.PathLike, demos: list[dict[str, Any]], **meta: Any
     """Write episodes (dicts as produced by the generator) in the robomimic layout, atomically."""
     import h5py
 
-    from policy.pushl.expert import ExpertConfig  # noqa: F401  (config recorded below)
     from s2r.core.atomic import atomic_path
+
+    kind = meta.get("expert", "expert")
+    if kind == "expert":
+        from policy.pushl.expert_state import StateExpertConfig as Config
+    else:
+        from policy.pushl.expert import ExpertConfig as Config
 
     env_args = {
         "env_name": "PushL",
@@ -209,8 +222,8 @@ def write_demos(out: str | os.PathLike, demos: list[dict[str, Any]], **meta: Any
         },
         "actions": "absolute pusher target (u, v), sim units, 10 Hz",
         "units": "sim units (1 unit = 1 mm by default), radians",
-        "expert": asdict(ExpertConfig()),
         **meta,
+        "expert_config": asdict(Config()),
     }
     kw = dict(compression="gzip", compression_opts=4, shuffle=True)
     with atomic_path(out, suffix=".hdf5") as tmp:

@@ -46,6 +46,7 @@ from policy.pushl.expert import (
     GOAL_RECT,
     GOAL_RECT_BUF,
     R,
+    RECT_CENTRE,
     Candidate,
     ExpertConfig,
     ExpertPolicy,
@@ -53,7 +54,7 @@ from policy.pushl.expert import (
     target_poses,
     wrap,
 )
-from transforms.blocks import BLOCK_NAMES, outline_at
+from transforms.blocks import BLOCK_NAMES, BLOCKS, outline_at
 
 
 def pd_lag_seconds(config: PushLConfig | None = None) -> float:
@@ -90,6 +91,7 @@ class StateExpertConfig(ExpertConfig):
     continue_cos: float = 0.9  # ... whose first direction is within acos(this) of the velocity
     min_speed: float = 20.0  # pusher speed (units/s) below which there is no current motion
     stage_range: float = 90.0  # the staging pose may lie this much further out (sim units)
+    restage_steps: tuple[float, ...] = (30.0, 60.0, 90.0)  # fall-back minimum staging distances (+)
     backoff: float = 30.0  # recovery step away from the blocks (sim units)
     replan_every: int | None = 4  # act: re-plan from the state after this many targets
 
@@ -109,6 +111,7 @@ class StateExpert(ExpertPolicy):
     def reset(self) -> None:
         super().reset()
         self.pending: list[NDArray[np.float64]] = []
+        self._restage = 0.0  # extra minimum staging distance of the current fall-back (one call)
 
     # ------------------------------------------------------------ state rules
     def choose_plan(self, poses: NDArray[np.float64]) -> tuple[bool, int]:
@@ -186,24 +189,62 @@ class StateExpert(ExpertPolicy):
         axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
         name = BLOCK_NAMES[s]
         along = float((cog_world(name, poses[s]) - cog_world(name, T[s])) @ axis)
-        d = float(np.clip(-along, self.cfg.staging_distance, self.cfg.staging_distance + self.cfg.stage_range))
+        lo = self.cfg.staging_distance + self._restage
+        d = float(np.clip(-along, lo, max(lo, self.cfg.staging_distance + self.cfg.stage_range)))
+        return self._staging_at(s, T, d - self.cfg.staging_distance)
+
+    def _route(self, s: int, poses: NDArray[np.float64], st: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        """(goal pose, remaining route length) of the second block towards staging pose ``st``.
+
+        Behind the slot (along the insertion axis beyond ``detour_behind``) the goal is
+        ``st`` itself; else the block goes around the placed block through a waypoint beside
+        the goal rectangle (as :meth:`ExpertPolicy._detour`), on the side whose whole route
+        (cost to the waypoint + waypoint to staging) is shorter, so the objective has no jump
+        where the block crosses the rectangle's axis."""
+        th = st[2]
+        axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
+        perp = np.array([axis[1], -axis[0]])
+        name = BLOCK_NAMES[s]
+        rel = cog_world(name, poses[s]) - RECT_CENTRE
+        if rel @ axis < -self.cfg.detour_behind:
+            return st, 0.0
+        c, sn = math.cos(th), math.sin(th)
+        g = BLOCKS[name].cog
+        best = None
+        for side in (1.0, -1.0):
+            cog_t = RECT_CENTRE - axis * (self.cfg.detour_behind + 25.0) + perp * side * self.cfg.detour_side
+            cog_t = np.clip(cog_t, 80.0, 432.0)
+            wp = np.array([cog_t[0] - (c * g[0] - sn * g[1]), cog_t[1] - (sn * g[0] + c * g[1]), th])
+            rest = float(np.linalg.norm(cog_t - cog_world(name, st)))
+            total = self._cost(s, poses[s], wp) + rest
+            if best is None or total < best[0] - 1e-9:
+                best = (total, wp, rest)
+        return best[1], best[2]
+
+    def _staging_for(self, s: int, poses: NDArray[np.float64], T: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The second block's staging pose for ``poses``: on its insertion axis, at its own
+        distance from the slot clipped to [staging_distance, staging_distance + stage_range]
+        (a block further out is aligned where it is, not pulled in first)."""
+        th = T[s, 2]
+        axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
+        name = BLOCK_NAMES[s]
+        along = float((cog_world(name, poses[s]) - cog_world(name, T[s])) @ axis)
+        lo = self.cfg.staging_distance + self._restage
+        d = float(np.clip(-along, lo, max(lo, self.cfg.staging_distance + self.cfg.stage_range)))
         return self._staging_at(s, T, d - self.cfg.staging_distance)
 
     def _phase_objective(self, poses: NDArray[np.float64], score: dict | None = None) -> float:
         """As :class:`ExpertPolicy`, but in phase 2 the second block's goal is derived from the
-        poses being scored (:meth:`_staging_for`, or the detour waypoint plus the waypoint's
-        distance to that staging pose), so the objective is a function of the state."""
+        poses being scored (:meth:`_staging_for` and :meth:`_route`: the cost to the route's
+        next pose plus the rest of the route), so the objective is a function of the state."""
         if self.phase != 2 or self.escape is not None:
             return super()._phase_objective(poses, score)
         swapped, f = self.plan  # type: ignore[misc]
         s = 1 - f
         T = target_poses(swapped)
-        st = self._staging_for(s, poses, T)
-        goal = self._detour(s, poses, st)
+        goal, rest = self._route(s, poses, self._staging_for(s, poses, T))
         name = BLOCK_NAMES[s]
-        J = self._cost(s, poses[s], goal)
-        if goal is not st:
-            J += float(np.linalg.norm(cog_world(name, goal) - cog_world(name, st)))
+        J = self._cost(s, poses[s], goal) + rest
         intr = sg.Polygon(outline_at(name, poses[s])).intersection(GOAL_RECT_BUF).area
         return J + self.cfg.disturb_weight * self._cost(f, poses[f], T[f]) + 0.1 * intr
 
@@ -277,12 +318,23 @@ class StateExpert(ExpertPolicy):
             phases.append(2)  # the insertion is stuck: align again (further out)
         for phase in phases:
             self.phase = phase
-            self.s_goal = self._detour(s, poses, self._staging_for(s, poses, T))
+            self.s_goal = self._route(s, poses, self._staging_for(s, poses, T))[0]
             for relaxed in (False, True):
                 self.relaxed = relaxed
                 out = self._best(env, snap, poses, agent, vel, touch)
                 if out is not None:
                     return out
+        if phases[0] >= 2 or 2 in phases:
+            # a local minimum next to the placed block: stage further out (within this call)
+            self.phase = 2
+            for extra in self.cfg.restage_steps:
+                self._restage = extra
+                self.s_goal = self._route(s, poses, self._staging_for(s, poses, T))[0]
+                out = self._best(env, snap, poses, agent, vel, touch)
+                if out is not None:
+                    self._restage = 0.0
+                    return out
+            self._restage = 0.0
         # stuck: draw the active block off a wall, else back off the blocks
         self.phase, self.relaxed = phases[0], False
         active = f if self.phase == 1 else s

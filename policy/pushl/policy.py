@@ -42,16 +42,67 @@ def uses_env(policy: Any) -> bool:
     return bool(getattr(policy, "uses_env", True))
 
 
-def load_policy(spec: str) -> Policy:
+#: The scripted experts: ``expert`` plans from the state alone
+#: (:class:`policy.pushl.expert_state.StateExpert`), ``expert-legacy`` is the planner with
+#: memory (:class:`policy.pushl.expert.ExpertPolicy`; its targets depend on the episode's past).
+EXPERTS = ("expert", "expert-legacy")
+
+
+class Replanned:
+    """A policy run without memory: before every chunk it is reset and asked for ``every``
+    targets from the current state (what a learned policy with T_a = ``every`` sees)."""
+
+    uses_env = True
+
+    def __init__(self, policy: Policy, every: int) -> None:
+        if every < 1:
+            raise S2RError(f"--replan-every must be >= 1, got {every}")
+        self.policy, self.every = policy, int(every)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, obs: NDArray[np.float64], env: PushLEnv) -> NDArray[np.float64]:
+        self.policy.reset()
+        return np.array([np.asarray(self.policy.act(obs, env), dtype=float).reshape(2) for _ in range(self.every)])
+
+
+def load_expert(spec: str = "expert", replan_every: int | None = None) -> Policy:
+    """A scripted expert (:data:`EXPERTS`). ``replan_every``: re-plan from the state after
+    this many targets with no memory (the state expert's own ``replan_every``; the legacy
+    planner is wrapped in :class:`Replanned`); None keeps each expert's default (the state
+    expert executes whole primitives, re-planning from the state after each)."""
+    if spec not in EXPERTS:
+        raise S2RError(f"unknown expert {spec!r}: expected one of {', '.join(EXPERTS)}")
+    if spec == "expert":
+        import dataclasses
+
+        from policy.pushl.expert_state import StateExpert, StateExpertConfig
+
+        cfg = StateExpertConfig()
+        if replan_every is not None:
+            if replan_every < 1:
+                raise S2RError(f"--replan-every must be >= 1, got {replan_every}")
+            cfg = dataclasses.replace(cfg, replan_every=int(replan_every))
+        return StateExpert(cfg)
+    from policy.pushl.expert import ExpertPolicy
+
+    return ExpertPolicy() if replan_every is None else Replanned(ExpertPolicy(), replan_every)
+
+
+def load_policy(spec: str, replan_every: int | None = None) -> Policy:
     """A policy from a spec string.
 
-    ``"expert"`` -> the scripted expert (:class:`policy.pushl.expert.ExpertPolicy`);
-    a path to a ``.pt`` checkpoint -> ``policy.diffusion.load_policy_from_checkpoint(path)``.
+    ``"expert"`` / ``"expert-legacy"`` -> a scripted expert (:func:`load_expert`, with
+    ``replan_every``); a path to a ``.pt`` checkpoint ->
+    ``policy.diffusion.load_policy_from_checkpoint(path)`` (``replan_every`` must be None:
+    a checkpoint re-plans every T_a steps).
     """
-    if spec == "expert":
-        from policy.pushl.expert import ExpertPolicy
-
-        return ExpertPolicy()
+    if spec in EXPERTS:
+        return load_expert(spec, replan_every)
+    if replan_every is not None:
+        raise S2RError(f"--replan-every applies to the scripted experts ({', '.join(EXPERTS)}), "
+                       f"not to {spec!r}; a checkpoint re-plans every T_a steps (`s2r policy eval --action-steps`)")
     path = Path(spec)
     if path.suffix == ".pt":
         if not path.is_file():
@@ -64,4 +115,4 @@ def load_policy(spec: str) -> Policy:
                 f"is not available ({exc})"
             ) from exc
         return load_policy_from_checkpoint(str(path))
-    raise S2RError(f"unknown policy {spec!r}: expected 'expert' or a path to a .pt checkpoint")
+    raise S2RError(f"unknown policy {spec!r}: expected 'expert', 'expert-legacy' or a path to a .pt checkpoint")

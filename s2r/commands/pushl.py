@@ -13,11 +13,18 @@ from s2r.core.errors import S2RError
 from s2r.core.json_file import load_json
 
 
+POLICY_HELP = ("'expert' (plans from the state alone), 'expert-legacy' (the planner with memory) "
+               "or a .pt checkpoint (default: expert)")
+
+
 def register(subparsers: Any) -> None:
     _, sub = add_group(subparsers, "pushl", "Push-L simulation: evaluate, demonstrations, replay, render")
 
     p = sub.add_parser("eval", help="evaluate a policy with the seed's protocol (success rate, score)")
-    p.add_argument("--policy", default="expert", help="'expert' or a .pt checkpoint (default: expert)")
+    p.add_argument("--policy", default="expert", help=POLICY_HELP)
+    p.add_argument("--replan-every", type=at.positive_int(), default=None, metavar="K",
+                   help="experts only: re-plan from the state every K steps with no memory (what a learned "
+                        "policy with T_a = K does; default: the expert's own schedule)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--seeds", help="seed range A-B inclusive or a comma list (default: 100000-100049)")
     src.add_argument("--init-states", help="JSON list of [u0, v0, theta0, u1, v1, theta1, agent_u, agent_v]")
@@ -33,6 +40,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--workers", type=at.int_in(1, 256, "a number of processes"), default=2,
                    help="worker processes (default 2)")
     p.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
+    p.add_argument("--expert", choices=("expert", "expert-legacy"), default="expert",
+                   help="the demonstrator (default: expert, the state-consistent planner)")
+    p.add_argument("--replan-every", type=at.positive_int(), default=None, metavar="K",
+                   help="the demonstrator re-plans from the state every K steps (default: after each primitive)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=_demos)
 
@@ -44,7 +55,9 @@ def register(subparsers: Any) -> None:
 
     p = sub.add_parser("render", help="write a video of an episode")
     p.add_argument("--seed", type=at.seed, required=True)
-    p.add_argument("--policy", default="expert", help="'expert' or a .pt checkpoint (default: expert)")
+    p.add_argument("--policy", default="expert", help=POLICY_HELP)
+    p.add_argument("--replan-every", type=at.positive_int(), default=None, metavar="K",
+                   help="experts only: re-plan from the state every K steps with no memory")
     p.add_argument("--out", required=True, type=at.output_file((".mp4",), "video (OpenCV mp4v)"), help="output .mp4")
     p.add_argument("--max-steps", type=at.positive_int(), default=500)
     p.add_argument("--size", type=at.int_in(16, 4096, "a frame size in pixels"), default=384,
@@ -57,7 +70,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.max_steps < 1:
         raise S2RError(f"--max-steps must be >= 1, got {args.max_steps}")
-    policy = load_policy(args.policy)
+    policy = load_policy(args.policy, replan_every=args.replan_every)
     seeds, inits = None, None
     if args.init_states:
         inits = load_init_states(args.init_states)
@@ -70,6 +83,7 @@ def _eval(args: argparse.Namespace) -> int:
         inits = inits[: args.episodes] if inits is not None else None
     res = evaluate_policy(policy, seeds=seeds, init_states=inits, max_steps=args.max_steps, progress=True)
     res["policy"] = args.policy
+    res["replan_every"] = args.replan_every
     if args.json:
         print_json(res)
     else:
@@ -85,7 +99,8 @@ def _demos(args: argparse.Namespace) -> int:
     from policy.pushl.demos import generate_demos
 
     res = generate_demos(
-        args.out, args.episodes, seed_start=args.seed_start, workers=args.workers, max_steps=args.max_steps
+        args.out, args.episodes, seed_start=args.seed_start, workers=args.workers, max_steps=args.max_steps,
+        expert=args.expert, replan_every=args.replan_every,
     )
     if args.json:
         print_json(res)
@@ -147,7 +162,7 @@ def _render(args: argparse.Namespace) -> int:
     from policy.pushl.render import write_video
     from policy.pushl.evaluate import load_policy, run_episode
 
-    policy = load_policy(args.policy)
+    policy = load_policy(args.policy, replan_every=args.replan_every)
     frames: list = []
     r = run_episode(policy, PushLEnv(), seed=args.seed, max_steps=args.max_steps, frames=frames, render_size=args.size)
     write_video(frames, args.out, fps=10.0)
