@@ -76,6 +76,14 @@ def cog_world(name: str, pose: ArrayLike) -> NDArray[np.float64]:
     return np.array([u + c * g[0] - s * g[1], v + s * g[0] + c * g[1]])
 
 
+def pose_with_cog(name: str, cog: ArrayLike, theta: float) -> NDArray[np.float64]:
+    """The pose (u, v, theta) of block ``name`` whose centre of gravity is at ``cog``
+    (the inverse of :func:`cog_world` at a given angle)."""
+    c, s = math.cos(theta), math.sin(theta)
+    g = BLOCKS[name].cog
+    return np.array([cog[0] - (c * g[0] - s * g[1]), cog[1] - (s * g[0] + c * g[1]), theta])
+
+
 RECT_CENTRE = goal_rectangle_centre()
 GOAL_RECT = sg.Polygon(
     np.vstack([outline_at(n, BLOCKS[n].goal) for n in BLOCK_NAMES])
@@ -269,9 +277,7 @@ class ExpertPolicy:
         side = 1.0 if rel @ perp >= 0 else -1.0
         cog_t = RECT_CENTRE - axis * (self.cfg.detour_behind + 25.0) + perp * side * self.cfg.detour_side
         cog_t = np.clip(cog_t, 80.0, 432.0)
-        c, sn = math.cos(th), math.sin(th)
-        g = BLOCKS[name].cog
-        return np.array([cog_t[0] - (c * g[0] - sn * g[1]), cog_t[1] - (sn * g[0] + c * g[1]), th])
+        return pose_with_cog(name, cog_t, th)
 
     def _update_phase(self, poses: NDArray[np.float64]) -> None:
         swapped, f = self.plan  # type: ignore[misc]

@@ -51,10 +51,11 @@ from policy.pushl.expert import (
     ExpertConfig,
     ExpertPolicy,
     cog_world,
+    pose_with_cog,
     target_poses,
     wrap,
 )
-from transforms.blocks import BLOCK_NAMES, BLOCKS, outline_at
+from transforms.blocks import BLOCK_NAMES, outline_at
 
 
 def pd_lag_seconds(config: PushLConfig | None = None) -> float:
@@ -136,15 +137,15 @@ class StateExpert(ExpertPolicy):
         st[1] -= d * math.cos(th)
         return st
 
-    def _first_loose(self, poses: NDArray[np.float64], plan: tuple[bool, int]) -> bool:
-        """Is the first block within ``insert_slack`` times the placing tolerance?"""
+    def _first_placed(self, poses: NDArray[np.float64], plan: tuple[bool, int], slack: float) -> bool:
+        """Is the first block within ``slack`` times the placing tolerance of its goal?"""
         cfg = self.cfg
         swapped, f = plan
         T = target_poses(swapped)
         nf = BLOCK_NAMES[f]
         ef = float(np.linalg.norm(cog_world(nf, poses[f]) - cog_world(nf, T[f])))
         af = abs(wrap(poses[f, 2] - T[f, 2]))
-        return ef < cfg.insert_slack * cfg.place_pos_tol and af < cfg.insert_slack * cfg.place_ang_tol
+        return ef < slack * cfg.place_pos_tol and af < slack * cfg.place_ang_tol
 
     def phase_from(self, poses: NDArray[np.float64], plan: tuple[bool, int]) -> int:
         """The phase (1, 2 or 3) of ``poses`` under ``plan`` (see the module doc)."""
@@ -152,17 +153,12 @@ class StateExpert(ExpertPolicy):
         swapped, f = plan
         s = 1 - f
         T = target_poses(swapped)
-        nf = BLOCK_NAMES[f]
-        ef = float(np.linalg.norm(cog_world(nf, poses[f]) - cog_world(nf, T[f])))
-        af = abs(wrap(poses[f, 2] - T[f, 2]))
-        tight = ef < cfg.place_pos_tol and af < cfg.place_ang_tol
-        loose = ef < cfg.insert_slack * cfg.place_pos_tol and af < cfg.insert_slack * cfg.place_ang_tol
-        if not loose:
+        if not self._first_placed(poses, plan, cfg.insert_slack):
             return 1
         inserting = self._in_corridor(s, poses, T) or evaluate_poses(poses)["coverage"] > cfg.insert_coverage
         if inserting:
             return 3
-        return 2 if tight else 1
+        return 2 if self._first_placed(poses, plan, 1.0) else 1
 
     def _in_corridor(self, s: int, poses: NDArray[np.float64], T: NDArray[np.float64]) -> bool:
         """Does the second block lie between its staging pose and its slot, within a
@@ -208,30 +204,16 @@ class StateExpert(ExpertPolicy):
         rel = cog_world(name, poses[s]) - RECT_CENTRE
         if rel @ axis < -self.cfg.detour_behind:
             return st, 0.0
-        c, sn = math.cos(th), math.sin(th)
-        g = BLOCKS[name].cog
         best = None
         for side in (1.0, -1.0):
             cog_t = RECT_CENTRE - axis * (self.cfg.detour_behind + 25.0) + perp * side * self.cfg.detour_side
             cog_t = np.clip(cog_t, 80.0, 432.0)
-            wp = np.array([cog_t[0] - (c * g[0] - sn * g[1]), cog_t[1] - (sn * g[0] + c * g[1]), th])
+            wp = pose_with_cog(name, cog_t, th)
             rest = float(np.linalg.norm(cog_t - cog_world(name, st)))
             total = self._cost(s, poses[s], wp) + rest
             if best is None or total < best[0] - 1e-9:
                 best = (total, wp, rest)
         return best[1], best[2]
-
-    def _staging_for(self, s: int, poses: NDArray[np.float64], T: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The second block's staging pose for ``poses``: on its insertion axis, at its own
-        distance from the slot clipped to [staging_distance, staging_distance + stage_range]
-        (a block further out is aligned where it is, not pulled in first)."""
-        th = T[s, 2]
-        axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
-        name = BLOCK_NAMES[s]
-        along = float((cog_world(name, poses[s]) - cog_world(name, T[s])) @ axis)
-        lo = self.cfg.staging_distance + self._restage
-        d = float(np.clip(-along, lo, max(lo, self.cfg.staging_distance + self.cfg.stage_range)))
-        return self._staging_at(s, T, d - self.cfg.staging_distance)
 
     def _phase_objective(self, poses: NDArray[np.float64], score: dict | None = None) -> float:
         """As :class:`ExpertPolicy`, but in phase 2 the second block's goal is derived from the
@@ -312,7 +294,7 @@ class StateExpert(ExpertPolicy):
         T = target_poses(swapped)
         touch = self._touching(poses, agent)
         phases = [self.phase]
-        if self.phase == 1 and self._first_loose(poses, plan):
+        if self.phase == 1 and self._first_placed(poses, plan, self.cfg.insert_slack):
             phases.append(2)  # nothing improves the first block's fine placement: go on
         if self.phase == 3:
             phases.append(2)  # the insertion is stuck: align again (further out)

@@ -1,0 +1,168 @@
+"""Diagnostic baseline: can a plain MLP imitate the demonstrations? (behaviour cloning)
+
+    python benchmarks/mlp_baseline.py --demos fixtures/demos/pushl_expert_200.hdf5
+        [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
+        [--workers 2] [--json]
+
+An MLP (3 x 512, SiLU) maps the last two observations (s_{t-1}, s_t: 30 numbers each,
+keypoints and pusher, sim units) to the next 4 pusher targets, as offsets from the current
+pusher position; trained with Adam on the mean squared error (normalised), one torch
+thread, for ``--minutes``. Reported: the first-target error (median, sim units) on the
+training windows and on the held-out demonstrations, then the closed loop on ``--seeds``
+(4 targets executed per call, T_a = 4, 500 steps). Not a shipped policy: a measure of how
+learnable the demonstrations are, beside the same-data diffusion policies. The default
+seeds are outside the demonstrations' (1000 upwards) and the test seeds (100000-100049).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+K = 4  # targets per prediction (T_a)
+
+
+def windows(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs (N, 60), targets (N, 2K)) from every step of every demonstration."""
+    import h5py
+
+    X, Y = [], []
+    with h5py.File(path, "r") as f:
+        for name in f["data"]:
+            g = f["data"][name]
+            obs = np.concatenate([g["obs/keypoints"][:], g["obs/agent_pos"][:]], axis=1).astype(np.float64)
+            act = g["actions"][:].astype(np.float64)
+            T = len(act)
+            for t in range(T):
+                prev = obs[max(t - 1, 0)]
+                idx = np.minimum(np.arange(t, t + K), T - 1)
+                X.append(np.concatenate([prev, obs[t]]))
+                Y.append((act[idx] - obs[t, 28:30]).reshape(-1))
+    return np.asarray(X), np.asarray(Y)
+
+
+class MLPPolicy:
+    """Closed-loop wrapper: keeps the previous observation, returns K targets per call."""
+
+    uses_env = False
+
+    def __init__(self, net, stats) -> None:
+        self.net, self.stats, self.prev = net, stats, None
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def act(self, obs, env=None):
+        import torch
+
+        o = np.asarray(obs, dtype=np.float64)
+        prev = o if self.prev is None else self.prev
+        self.prev = o
+        mx, sx, my, sy = self.stats
+        x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
+        with torch.no_grad():
+            y = self.net(x).numpy()[0] * sy + my
+        return y.reshape(K, 2) + o[28:30]
+
+
+def _episode(args):
+    seed, state = args
+    import torch
+
+    from policy.pushl.evaluate import run_episode
+
+    torch.set_num_threads(1)
+    net, stats = state
+    r = run_episode(MLPPolicy(net, stats), seed=seed, max_steps=500)
+    return {"seed": seed, "success": r.success, "score": r.max_reward, "left_arena": r.block_left_arena}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+    from tqdm import tqdm
+
+    from policy.pushl.evaluate import parse_seed_range
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_200.hdf5")
+    ap.add_argument("--heldout", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5")
+    ap.add_argument("--minutes", type=float, default=5.0)
+    ap.add_argument("--seeds", default="5000-5019")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if not (np.isfinite(args.minutes) and args.minutes > 0) or args.workers < 1:
+        print("mlp_baseline: error: --minutes must be > 0 and --workers >= 1", file=sys.stderr)
+        return 2
+    for p in (args.demos, args.heldout):
+        if not p.is_file():
+            print(f"mlp_baseline: error: demonstrations {p}: no such file", file=sys.stderr)
+            return 2
+    seeds = parse_seed_range(args.seeds)
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    X, Y = windows(args.demos)
+    Xh, Yh = windows(args.heldout)
+    mx, sx = X.mean(0), X.std(0) + 1e-6
+    my, sy = Y.mean(0), Y.std(0) + 1e-6
+    xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
+    yt = torch.as_tensor((Y - my) / sy, dtype=torch.float32)
+    net = torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
+                              torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    t0, steps = time.time(), 0
+    bar = tqdm(total=int(args.minutes * 60), desc="mlp train", unit="s", dynamic_ncols=True)
+    while time.time() - t0 < args.minutes * 60:
+        idx = torch.randint(0, len(xt), (256,))
+        loss = torch.nn.functional.mse_loss(net(xt[idx]), yt[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        steps += 1
+        if steps % 200 == 0:
+            bar.n = int(time.time() - t0)
+            bar.set_postfix(loss=f"{loss.item():.4f}", steps=steps)
+            bar.refresh()
+    bar.close()
+    net.eval()
+
+    def first_err(Xa, Ya):
+        with torch.no_grad():
+            p = net(torch.as_tensor((Xa - mx) / sx, dtype=torch.float32)).numpy() * sy + my
+        return float(np.median(np.linalg.norm(p[:, :2] - Ya[:, :2], axis=1)))
+
+    import multiprocessing as mp
+
+    state = (net, (mx, sx, my, sy))
+    with mp.get_context("fork").Pool(args.workers) as pool:
+        res = list(tqdm(pool.imap(_episode, [(s, state) for s in seeds]), total=len(seeds), desc="mlp closed loop",
+                        unit="ep", dynamic_ncols=True))
+    out = {
+        "demos": str(args.demos),
+        "train_windows": len(X),
+        "train_minutes": args.minutes,
+        "train_steps": steps,
+        "first_target_error_train": first_err(X, Y),
+        "first_target_error_heldout": first_err(Xh, Yh),
+        "seeds": args.seeds,
+        "success_rate": float(np.mean([r["success"] for r in res])),
+        "mean_score": float(np.mean([r["score"] for r in res])),
+        "episodes_block_left_arena": int(sum(r["left_arena"] for r in res)),
+    }
+    print(json.dumps(out, indent=1) if args.json else
+          f"MLP on {args.demos.name}: first-target error {out['first_target_error_train']:.1f} train / "
+          f"{out['first_target_error_heldout']:.1f} held-out (sim units); closed loop {out['success_rate']:.2f} "
+          f"success, score {out['mean_score']:.3f} on seeds {args.seeds}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
