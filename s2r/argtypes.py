@@ -272,3 +272,16 @@ def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
     except OSError:
         pass
     return pa.resolve() == pb.resolve()
+
+
+def perturbation(text: str):
+    """A ``--perturb`` spec, ``KIND@TRIGGER[:KEY=VALUE,...]`` (:func:`s2r.loop.perturbation.parse_perturbation`)."""
+    from s2r.loop.perturbation import PerturbationSpecError, parse_perturbation
+
+    try:
+        return parse_perturbation(text)
+    except PerturbationSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+perturbation.__name__ = "perturbation"

@@ -38,6 +38,13 @@ def _run(args: argparse.Namespace) -> int:
         raise S2RError(f"--max-tip-speed must be positive m/s, got {args.max_tip_speed}")
     if args.seed is not None and args.seed + (args.episodes or 1) - 1 > at.SEED_MAX:
         raise S2RError(f"--seed {args.seed} with {args.episodes or 1} episodes passes the largest seed {at.SEED_MAX}")
+    if args.perturb:
+        from s2r.loop.perturbation import PerturbationSpecError, check_against
+
+        try:
+            check_against(args.perturb, args.max_steps)
+        except PerturbationSpecError as exc:
+            raise S2RError(f"--perturb {exc}") from None
     if args.scene != "synthetic":
         return _run_real(args)
     from s2r.loop.session import SessionConfig, SyntheticSession  # the simulators: synthetic table only
@@ -62,6 +69,7 @@ def _run(args: argparse.Namespace) -> int:
         max_tip_speed_mps=args.max_tip_speed,
         arm=args.arm,
         shadows=not args.no_shadows,
+        perturbations=tuple(args.perturb or ()),
     )
     print(f"[s2r run] building the synthetic table (MuJoCo, 4 cameras) and loading policy {cfg.policy}", file=sys.stderr)
     session = SyntheticSession(cfg)
@@ -84,6 +92,8 @@ def _run(args: argparse.Namespace) -> int:
 
             out = session.run_episode(state, on_step=on_step)
             bar.close()
+            for ev in out.perturbations or ():
+                _print_perturbation(name, ev)
             lat = out.latency.get("loop", {})
             pe = out.perception_error
             print(
@@ -120,6 +130,18 @@ def _run(args: argparse.Namespace) -> int:
             f"loop latency median {summary['loop_latency_ms_median']:.1f} ms (perception + policy + IK)"
         )
     return 0
+
+
+def _print_perturbation(name: str, ev: dict) -> None:
+    if not ev["applied"]:
+        print(f"[s2r run] {name}: perturbation {ev['spec']} not applied: {ev['reason']}", file=sys.stderr)
+        return
+    rec = "never" if ev["recovery_steps"] is None else f"after {ev['recovery_steps']} steps"
+    acq = ", ".join(f"{b} {'never' if n is None else n}" for b, n in (ev.get("reacquire_frames") or {}).items())
+    print(f"[s2r run] {name}: perturbation {ev['spec']} after step {ev['step']} ({ev['description']}; moved "
+          + ", ".join(f"{b} {mm:.0f} mm" for b, mm in ev["moved_mm"].items())
+          + f"): score {ev['score_before']:.3f} -> {ev['score_after']:.3f}, recovered {rec}"
+          + (f"; perception re-acquired in frames: {acq}" if acq else ""), file=sys.stderr)
 
 
 def _make_robot(spec: str, rig, q0=None):
@@ -168,8 +190,16 @@ def _run_real(args: argparse.Namespace) -> int:
 
         if args.scene == "real" and robot_spec != "dry-run":
             check_start_height(rig, get_kinematics(rig.tcp_offset_m), robot.get_q())
-        loop = build_loop(rig, cams, robot, policy, clock, max_steps=args.max_steps)
+        operator = None
+        if args.perturb:
+            from s2r.loop.perturbation import OperatorPrompter
+
+            operator = OperatorPrompter(args.perturb, rig.sim_mapping,
+                                        prompt=args.scene == "real" and sys.stdin.isatty())
+        loop = build_loop(rig, cams, robot, policy, clock, max_steps=args.max_steps, after_step=operator)
         out = loop.run_episode()
+        if operator is not None:
+            out.perturbations = operator.report(out.records)
     finally:
         if hasattr(robot, "stop"):
             robot.stop()
@@ -213,6 +243,16 @@ def register(subparsers) -> None:
                    help="synthetic arm: exact servo tracking (default) or MuJoCo position actuators (lags ~4 mm)")
     p.add_argument("--no-shadows", action="store_true", help="synthetic: render without shadows (about 2x faster)")
     p.add_argument("--ideal-sensors", action="store_true", help="no depth / colour noise")
+    p.add_argument("--perturb", action="append", type=at.perturbation, default=None, metavar="KIND@STEP[:PARAMS]",
+                   help="a scripted perturbation (repeatable): KIND separate | along | squeeze | far (the paper's "
+                   "four); @STEP applies it after control step STEP, @rR after the first step whose score reaches R "
+                   "(0 < R < 1); PARAMS comma-separated KEY=VALUE: block=L0|L1 (default: the block nearest the "
+                   "pusher; not for squeeze), mm=DIST (separate 80, along 60 (may be negative), squeeze 40), "
+                   "deg=TURN (CCW, about the block's centre of gravity), x=MM,y=MM (far: world destination of the "
+                   "centre of gravity; default the farthest free spot). E.g. separate@40, along@r0.5:block=L1,mm=-50, "
+                   "far@60:x=-120,y=100. Synthetic: moved in the twin's physics, then seen only through the cameras; "
+                   "real / playback: the loop tells the operator when to act (real, interactive: and waits for Enter). "
+                   "Definitions: s2r/loop/perturbation.py")
     p.add_argument("--rrd", default=None, type=at.output_file((".rrd",), "rerun recording"),
                    help="save a rerun recording of the run (a stopped run leaves a complete file that says so)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")

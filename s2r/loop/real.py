@@ -43,6 +43,7 @@ def build_loop(
     safety_mode: str = "clamp",
     truth: Callable[[], NDArray[np.float64]] | None = None,
     on_step: Callable[..., None] | None = None,
+    after_step: Callable[..., list] | None = None,
 ) -> ClosedLoop:
     """A :class:`ClosedLoop` for any camera source and robot interface: the rig's
     perception, kinematics, IK and a safety envelope in ``safety_mode``."""
@@ -65,4 +66,5 @@ def build_loop(
         clock=clock,
         truth=truth,
         on_step=on_step,
+        after_step=after_step,
     )

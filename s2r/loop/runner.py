@@ -75,6 +75,13 @@ class StepRecord:
     found: dict[str, bool]
     clamped: bool
     true_state: NDArray[np.float64] | None = None
+    #: The true state when this step's frame was captured (synthetic), sim units.
+    capture_state: NDArray[np.float64] | None = None
+    #: Score (SPEC 3) of the true (synthetic) or perceived (real) state at the step's end.
+    reward: float = 0.0
+    success: bool = False
+    #: What happened between this step and the next (perturbations: ``after_step``'s events).
+    events: list[Any] = field(default_factory=list)
 
 
 @dataclass
@@ -92,9 +99,12 @@ class EpisodeOutcome:
     stale_frames: int = 0
     lost_block_steps: dict[str, int] = field(default_factory=dict)
     perception_error: dict[str, float] = field(default_factory=dict)
+    #: Perturbation events (dicts, :mod:`s2r.loop.perturbation`); None when none were scheduled.
+    perturbations: list[dict[str, Any]] | None = None
 
     def summary(self) -> dict[str, Any]:
-        return {
+        extra = {} if self.perturbations is None else {"perturbations": self.perturbations}
+        return extra | {
             "success": self.success,
             "steps": self.steps,
             "max_reward": self.max_reward,
@@ -123,6 +133,10 @@ class ClosedLoop:
         clock: the loop's clock (s); the synthetic table's simulated time, or ``time.time``.
         truth: optional callable giving the true sim state (8,) for scoring/diagnostics.
         on_step: optional callback ``(record, frame, estimates)`` (e.g. rerun logging).
+        after_step: optional callback ``(record) -> events`` run after each step's scoring
+            unless the episode ends there (scripted perturbations: it may move the blocks
+            of a synthetic table; the next frame shows them); its events go to
+            ``record.events`` before ``on_step`` sees the record.
     """
 
     def __init__(
@@ -139,12 +153,13 @@ class ClosedLoop:
         clock: Callable[[], float] = time.time,
         truth: Callable[[], NDArray[np.float64]] | None = None,
         on_step: Callable[..., None] | None = None,
+        after_step: Callable[[StepRecord], list[Any]] | None = None,
     ) -> None:
         if rig.T_world_base is None:
             raise S2RError(f"{rig.source}: the rig has no robot.T_world_base: calibrate the robot base first")
         self.rig, self.cameras, self.robot, self.estimator = rig, cameras, robot, estimator
         self.config = c = config or LoopConfig()
-        self.clock, self.truth, self.on_step = clock, truth, on_step
+        self.clock, self.truth, self.on_step, self.after_step = clock, truth, on_step, after_step
         self.observer = Observer(rig.sim_mapping, c.max_lost_steps)
         self.planner = Planner(policy)
         self.commander = Commander(rig.sim_mapping, rig.T_world_base, kinematics, ik, safety,
@@ -199,11 +214,16 @@ class ClosedLoop:
             out.steps += 1
             out.clamped_commands += int(clamped)
             true_state = None if self.truth is None else np.asarray(self.truth()).copy()
-            rec = StepRecord(out.steps, frame.stamp, state.copy(), target.copy(), found, clamped, true_state)
+            rec = StepRecord(out.steps, frame.stamp, state.copy(), target.copy(), found, clamped, true_state,
+                             None if truth is None else np.asarray(truth, dtype=float).copy())
             out.records.append(rec)
+            rec.reward, rec.success = self._score(state if true_state is None else true_state, out)
+            done = rec.success and cfg.stop_on_success
+            if self.after_step is not None and not done and out.steps < cfg.max_steps:
+                rec.events = list(self.after_step(rec))
             if self.on_step is not None:
                 self.on_step(rec, frame, est)
-            if self._score(state if true_state is None else true_state, out) and cfg.stop_on_success:
+            if done:
                 break
         out.status = "success" if out.success else out.status
         out.latency = timer.summary()
@@ -221,10 +241,10 @@ class ClosedLoop:
         return True
 
     @staticmethod
-    def _score(state: NDArray[np.float64], out: EpisodeOutcome) -> bool:
-        """Score the block poses of ``state`` (8,) into ``out``; True on success."""
+    def _score(state: NDArray[np.float64], out: EpisodeOutcome) -> tuple[float, bool]:
+        """Score the block poses of ``state`` (8,) into ``out``; (reward, success)."""
         score = evaluate_poses(np.asarray(state)[:6].reshape(2, 3))
         out.max_reward = max(out.max_reward, float(score["reward"]))
         out.final_reward = float(score["reward"])
         out.success |= bool(score["success"])
-        return bool(score["success"])
+        return float(score["reward"]), bool(score["success"])

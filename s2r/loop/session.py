@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -44,6 +44,9 @@ class SessionConfig:
     arm: str = "servo"
     #: Render shadows of the key light (realistic; about twice the rendering time).
     shadows: bool = True
+    #: Scripted perturbations (:class:`s2r.loop.perturbation.Perturbation`), applied in the
+    #: twin's physics in every episode and then seen only through the cameras.
+    perturbations: tuple[Any, ...] = ()
 
 
 class SyntheticSession:
@@ -93,8 +96,23 @@ class SyntheticSession:
         self.table.reset(s, self.commander.cold_q(s[6:8]))
 
     def run_episode(self, state: Sequence[float], on_step: Callable[..., None] | None = None) -> EpisodeOutcome:
-        """One closed-loop episode from ``state`` (8,), sim units."""
+        """One closed-loop episode from ``state`` (8,), sim units; with ``config.perturbations``
+        they are applied to the table's physics at their triggers (the outcome's
+        ``perturbations`` report them, recovery included)."""
         self.start(state)
+        after_step = sched = None
+        events: list = []
+        if self.config.perturbations:
+            from s2r.loop.perturbation import PerturbationSchedule, apply_due
+
+            sched = PerturbationSchedule(self.config.perturbations)
+
+            def after_step(rec):
+                prev = None if rec.capture_state is None else rec.capture_state[6:8]
+                evs = apply_due(sched, rec.step, self.table.sim_state(), self.table.mapping, prev, self.table.place_blocks)
+                events.extend(evs)
+                return evs
+
         loop = ClosedLoop(
             self.rig,
             self.table,
@@ -108,8 +126,18 @@ class SyntheticSession:
             clock=self.table.now,
             truth=self.table.sim_state,
             on_step=on_step,
+            after_step=after_step,
         )
-        return loop.run_episode()
+        out = loop.run_episode()
+        if sched is not None:
+            from s2r.loop.perturbation import recovery_report
+
+            events.extend(sched.leftovers())
+            recs = out.records
+            recovery_report(events, [r.reward for r in recs], [r.success for r in recs],
+                            [r.perceived_state for r in recs], [r.capture_state for r in recs], self.table.mapping)
+            out.perturbations = [e.to_dict() for e in events]
+        return out
 
     def close(self) -> None:
         self.table.close()

@@ -97,6 +97,24 @@ class SyntheticTable:
         self.env.reset(state=s)
         self._sync_blocks()
 
+    def place_blocks(self, poses_sim) -> NDArray[np.float64]:
+        """Move blocks, as a person would, to sim poses ``{block: (u, v, theta)}`` (at rest),
+        in the physics that moves them: the pymunk bodies (``physics="pushl"``, then the
+        MuJoCo blocks follow) or the MuJoCo free joints (``"mujoco"``, on the table, z = 0).
+        The arm and pusher are not touched. Returns the true state (8,) after."""
+        if self.config.physics == "pushl":
+            from s2r.loop.perturbation import place_blocks_in_env
+
+            place_blocks_in_env(self.env, poses_sim)
+            self._sync_blocks()
+        else:
+            import mujoco
+
+            for name, pose in poses_sim.items():
+                self.scene.set_block_pose2d(name, self.mapping.sim_to_world_pose2d(np.asarray(pose, dtype=float)))
+            mujoco.mj_forward(self.scene.model, self.scene.data)
+        return self.sim_state()
+
     def _sync_blocks(self) -> None:
         self.scene.set_blocks_from_sim(self.env.get_state()[:6])
 
