@@ -15,7 +15,8 @@ The pusher position in the observation comes from the robot's joints through FK,
 never from vision. A frame older than ``max_frame_age_s`` is not acted on: the robot
 holds and the loop captures again. Every stage's latency is recorded; the loop
 latency is perception + observation + policy + IK (rendering / capture and robot
-motion excluded).
+motion excluded). After a step's score, an optional ``after_step`` hook may change the
+world before the next capture (scripted perturbations, :mod:`s2r.loop.perturbation`).
 """
 
 from __future__ import annotations
