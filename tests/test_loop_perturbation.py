@@ -325,3 +325,18 @@ def test_run_json_and_recording_mark_each_perturbation(tmp_path, monkeypatch):
         assert out.returncode == 0
         for entity in ("/events/perturbation", "/world/perturbation", "/loop/perturbation"):
             assert entity in out.stdout, entity
+
+
+def test_playback_only_tells_the_operator(tmp_path, monkeypatch, capsys):
+    from s2r.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["synth", "record", "--out", "r.h5", "--frames", "3"]) == 0
+    capsys.readouterr()
+    rig = str(Path(__file__).resolve().parent.parent / "fixtures" / "rig_synthetic.yaml")
+    assert main(["run", "--scene", "playback", "--rig", rig, "--recording", "r.h5", "--policy", "expert",
+                 "--perturb", "squeeze@1:mm=20", "--json"]) == 0
+    cap = capsys.readouterr()
+    (ev,) = json.loads(cap.out)["perturbations"]
+    assert ev["operator"] and ev["step"] == 1 and "told the operator" in ev["reason"]
+    assert "operator: perturb now (squeeze@1:mm=20, after step 1): push both blocks 20 mm closer together" in cap.err

@@ -38,15 +38,12 @@ def _run(args: argparse.Namespace) -> int:
         raise S2RError(f"--max-tip-speed must be positive m/s, got {args.max_tip_speed}")
     if args.seed is not None and args.seed + (args.episodes or 1) - 1 > at.SEED_MAX:
         raise S2RError(f"--seed {args.seed} with {args.episodes or 1} episodes passes the largest seed {at.SEED_MAX}")
-    if args.perturb:
-        from s2r.loop.perturbation import PerturbationSpecError, check_against
-
-        try:
-            check_against(args.perturb, args.max_steps)
-        except PerturbationSpecError as exc:
-            raise S2RError(f"--perturb {exc}") from None
+    _check_perturb(args, None)
     if args.scene != "synthetic":
         return _run_real(args)
+    from transforms.sim_mapping import SimMapping
+
+    _check_perturb(args, SimMapping())  # the synthetic table's mapping (s2r.scene.config.SceneConfig)
     from s2r.loop.session import SessionConfig, SyntheticSession  # the simulators: synthetic table only
 
     episodes = _initial_states(args)
@@ -132,6 +129,19 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_perturb(args: argparse.Namespace, mapping) -> None:
+    """Refuse ``--perturb`` specs that cannot apply in this run (one line)."""
+    if not args.perturb:
+        return
+    from s2r.core.errors import S2RError
+    from s2r.loop.perturbation import PerturbationSpecError, check_against
+
+    try:
+        check_against(args.perturb, args.max_steps, mapping)
+    except PerturbationSpecError as exc:
+        raise S2RError(f"--perturb {exc}") from None
+
+
 def _print_perturbation(name: str, ev: dict) -> None:
     if not ev["applied"]:
         print(f"[s2r run] {name}: perturbation {ev['spec']} not applied: {ev['reason']}", file=sys.stderr)
@@ -171,6 +181,7 @@ def _run_real(args: argparse.Namespace) -> int:
     if not args.rig:
         raise S2RError(f"--scene {args.scene} needs --rig RIG (a calibrated rig with robot.T_world_base)")
     rig = load_rig(args.rig)
+    _check_perturb(args, rig.sim_mapping)
     policy = args.policy or "expert"
     if args.scene == "playback":
         if not args.recording:

@@ -277,14 +277,13 @@ def parse_perturbation(text: str) -> Perturbation:
 
 
 def check_against(specs: Sequence[Perturbation], max_steps: int, mapping: SimMapping | None = None) -> None:
-    """Refuse specs that cannot apply in a run of ``max_steps`` steps, or a ``far``
-    destination outside the arena (raises :class:`PerturbationSpecError`)."""
-    mapping = mapping or SimMapping()
+    """Refuse specs that cannot apply in a run of ``max_steps`` steps and, given the rig's
+    ``mapping``, a ``far`` destination outside its arena (raises :class:`PerturbationSpecError`)."""
     for p in specs:
         if p.step is not None and p.step >= max_steps:
             raise PerturbationSpecError(f"{p.text()!r}: step {p.step} is not before the last step ({max_steps}): "
                                         "it would never be seen")
-        if p.to_mm is not None:
+        if p.to_mm is not None and mapping is not None:
             uv = mapping.world_to_sim_xy(np.asarray(p.to_mm) * 1e-3)
             lo, hi = _arena_inner_sim()
             if not (lo < uv[0] < hi and lo < uv[1] < hi):
