@@ -49,11 +49,20 @@ def _seeds(text: str) -> list[int]:
     return parse_seed_range(text)
 
 
-def run_plain(policies: list[str], seeds: list[int], triggers: list[str], max_steps: int) -> list[dict]:
+def _checkpoint(rows: list[dict], save: str | None) -> None:
+    """Write the rows so far (a long run that is stopped keeps what it measured)."""
+    if save:
+        from s2r.core.atomic import write_text_atomic
+
+        write_text_atomic(save, json.dumps(rows, indent=1))
+
+
+def run_plain(policies: list[str], seeds: list[int], triggers: list[str], max_steps: int,
+              rows: list[dict] | None = None, save: str | None = None) -> list[dict]:
     from policy.pushl.policy import load_policy
     from s2r.loop.perturbation import run_plain_episode
 
-    rows = []
+    rows = [] if rows is None else rows
     for name in policies:
         pol = load_policy(POLICIES[name])
         for seed in seeds:
@@ -64,15 +73,17 @@ def run_plain(policies: list[str], seeds: list[int], triggers: list[str], max_st
                 rows.append({"mode": "plain", "policy": name, "seed": seed, "spec": spec,
                              "wall_s": time.perf_counter() - t0} | out)
             print(f"[perturbation] plain {name} seed {seed} done", file=sys.stderr, flush=True)
+            _checkpoint(rows, save)
     return rows
 
 
-def run_cameras(seeds: list[int], triggers: list[str], max_steps: int, physics: str) -> list[dict]:
+def run_cameras(seeds: list[int], triggers: list[str], max_steps: int, physics: str,
+                rows: list[dict] | None = None, save: str | None = None) -> list[dict]:
     from policy.pushl.task import reset_state
     from s2r.loop.session import SessionConfig, SyntheticSession
 
     session = SyntheticSession(SessionConfig(policy="expert", physics=physics, max_steps=max_steps, shadows=False))
-    rows = []
+    rows = [] if rows is None else rows
     try:
         for seed in seeds:
             for spec in [None] + [f"{k}@{t}" for t in triggers for k in KINDS]:
@@ -86,6 +97,7 @@ def run_cameras(seeds: list[int], triggers: list[str], max_steps: int, physics: 
                              "perception_error": s["perception_error"], "perturbations": s.get("perturbations", [])})
                 print(f"[perturbation] cameras seed {seed} {spec}: success {s['success']} in {s['steps']} steps "
                       f"({rows[-1]['wall_s']:.0f} s)", file=sys.stderr, flush=True)
+                _checkpoint(rows, save)
     finally:
         session.close()
     return rows
@@ -144,17 +156,14 @@ def main(argv: list[str] | None = None) -> int:
         rows = json.loads(Path(a.from_json).read_text())
     else:
         os.environ.setdefault("MUJOCO_GL", "egl")
-        rows = []
+        rows: list[dict] = []
         if a.mode in ("plain", "both"):
-            rows += run_plain([p.strip() for p in a.policies.split(",") if p.strip()], _seeds(a.seeds),
-                              [t.strip() for t in a.triggers.split(",") if t.strip()], a.max_steps)
+            run_plain([p.strip() for p in a.policies.split(",") if p.strip()], _seeds(a.seeds),
+                      [t.strip() for t in a.triggers.split(",") if t.strip()], a.max_steps, rows, a.save)
         if a.mode in ("cameras", "both"):
-            rows += run_cameras(_seeds(a.camera_seeds), [t.strip() for t in a.camera_triggers.split(",") if t.strip()],
-                                a.max_steps, a.physics)
-        if a.save:
-            from s2r.core.atomic import write_text_atomic
-
-            write_text_atomic(a.save, json.dumps(rows, indent=1))
+            run_cameras(_seeds(a.camera_seeds), [t.strip() for t in a.camera_triggers.split(",") if t.strip()],
+                        a.max_steps, a.physics, rows, a.save)
+        _checkpoint(rows, a.save)
     text = []
     for mode in ("plain", "cameras"):
         t = table(rows, mode)
