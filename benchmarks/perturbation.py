@@ -54,7 +54,7 @@ def _checkpoint(rows: list[dict], save: str | None) -> None:
     if save:
         from s2r.core.atomic import write_text_atomic
 
-        write_text_atomic(save, json.dumps(rows, indent=1))
+        write_text_atomic(save, json.dumps(rows, separators=(",", ":")))
 
 
 def run_plain(policies: list[str], seeds: list[int], triggers: list[str], max_steps: int,
