@@ -38,8 +38,12 @@ def _run(args: argparse.Namespace) -> int:
         raise S2RError(f"--max-tip-speed must be positive m/s, got {args.max_tip_speed}")
     if args.seed is not None and args.seed + (args.episodes or 1) - 1 > at.SEED_MAX:
         raise S2RError(f"--seed {args.seed} with {args.episodes or 1} episodes passes the largest seed {at.SEED_MAX}")
+    _check_perturb(args, None)
     if args.scene != "synthetic":
         return _run_real(args)
+    from transforms.sim_mapping import SimMapping
+
+    _check_perturb(args, SimMapping())  # the synthetic table's mapping (s2r.scene.config.SceneConfig)
     from s2r.loop.session import SessionConfig, SyntheticSession  # the simulators: synthetic table only
 
     episodes = _initial_states(args)
@@ -62,6 +66,7 @@ def _run(args: argparse.Namespace) -> int:
         max_tip_speed_mps=args.max_tip_speed,
         arm=args.arm,
         shadows=not args.no_shadows,
+        perturbations=tuple(args.perturb or ()),
     )
     print(f"[s2r run] building the synthetic table (MuJoCo, 4 cameras) and loading policy {cfg.policy}", file=sys.stderr)
     session = SyntheticSession(cfg)
@@ -84,6 +89,8 @@ def _run(args: argparse.Namespace) -> int:
 
             out = session.run_episode(state, on_step=on_step)
             bar.close()
+            for ev in out.perturbations or ():
+                _print_perturbation(name, ev)
             lat = out.latency.get("loop", {})
             pe = out.perception_error
             print(
@@ -122,6 +129,31 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_perturb(args: argparse.Namespace, mapping) -> None:
+    """Refuse ``--perturb`` specs that cannot apply in this run (one line)."""
+    if not args.perturb:
+        return
+    from s2r.core.errors import S2RError
+    from s2r.loop.perturbation import PerturbationSpecError, check_against
+
+    try:
+        check_against(args.perturb, args.max_steps, mapping)
+    except PerturbationSpecError as exc:
+        raise S2RError(f"--perturb {exc}") from None
+
+
+def _print_perturbation(name: str, ev: dict) -> None:
+    if not ev["applied"]:
+        print(f"[s2r run] {name}: perturbation {ev['spec']} not applied: {ev['reason']}", file=sys.stderr)
+        return
+    rec = "never" if ev["recovery_steps"] is None else f"after {ev['recovery_steps']} steps"
+    acq = ", ".join(f"{b} {'never' if n is None else n}" for b, n in (ev.get("reacquire_frames") or {}).items())
+    print(f"[s2r run] {name}: perturbation {ev['spec']} after step {ev['step']} ({ev['description']}; moved "
+          + ", ".join(f"{b} {mm:.0f} mm" for b, mm in ev["moved_mm"].items())
+          + f"): score {ev['score_before']:.3f} -> {ev['score_after']:.3f}, recovered {rec}"
+          + (f"; perception re-acquired in frames: {acq}" if acq else ""), file=sys.stderr)
+
+
 def _make_robot(spec: str, rig, q0=None):
     from s2r.robot.interfaces import DryRunRobot, RTDEConfig, URRTDERobot
     from s2r.robot.safety import SafetyConfig, SafetyEnvelope
@@ -149,6 +181,7 @@ def _run_real(args: argparse.Namespace) -> int:
     if not args.rig:
         raise S2RError(f"--scene {args.scene} needs --rig RIG (a calibrated rig with robot.T_world_base)")
     rig = load_rig(args.rig)
+    _check_perturb(args, rig.sim_mapping)
     policy = args.policy or "expert"
     if args.scene == "playback":
         if not args.recording:
@@ -168,8 +201,16 @@ def _run_real(args: argparse.Namespace) -> int:
 
         if args.scene == "real" and robot_spec != "dry-run":
             check_start_height(rig, get_kinematics(rig.tcp_offset_m), robot.get_q())
-        loop = build_loop(rig, cams, robot, policy, clock, max_steps=args.max_steps)
+        operator = None
+        if args.perturb:
+            from s2r.loop.perturbation import OperatorPrompter
+
+            operator = OperatorPrompter(args.perturb, rig.sim_mapping,
+                                        prompt=args.scene == "real" and sys.stdin.isatty())
+        loop = build_loop(rig, cams, robot, policy, clock, max_steps=args.max_steps, after_step=operator)
         out = loop.run_episode()
+        if operator is not None:
+            out.perturbations = operator.report(out.records)
     finally:
         if hasattr(robot, "stop"):
             robot.stop()
@@ -213,6 +254,16 @@ def register(subparsers) -> None:
                    help="synthetic arm: exact servo tracking (default) or MuJoCo position actuators (lags ~4 mm)")
     p.add_argument("--no-shadows", action="store_true", help="synthetic: render without shadows (about 2x faster)")
     p.add_argument("--ideal-sensors", action="store_true", help="no depth / colour noise")
+    p.add_argument("--perturb", action="append", type=at.perturbation, default=None, metavar="KIND@STEP[:PARAMS]",
+                   help="a scripted perturbation (repeatable): KIND separate | along | squeeze | far (the paper's "
+                   "four); @STEP applies it after control step STEP, @rR after the first step whose score reaches R "
+                   "(0 < R < 1); PARAMS comma-separated KEY=VALUE: block=L0|L1 (default: the block nearest the "
+                   "pusher; not for squeeze), mm=DIST (separate 80, along 60 (may be negative), squeeze 40), "
+                   "deg=TURN (CCW, about the block's centre of gravity), x=MM,y=MM (far: world destination of the "
+                   "centre of gravity; default the farthest free spot). E.g. separate@40, along@r0.5:block=L1,mm=-50, "
+                   "far@60:x=-120,y=100. Synthetic: moved in the twin's physics, then seen only through the cameras; "
+                   "real / playback: the loop tells the operator when to act (real, interactive: and waits for Enter). "
+                   "Definitions: s2r/loop/perturbation.py")
     p.add_argument("--rrd", default=None, type=at.output_file((".rrd",), "rerun recording"),
                    help="save a rerun recording of the run (a stopped run leaves a complete file that says so)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
