@@ -40,7 +40,9 @@ sys.path.insert(0, str(ROOT))
 
 from s2r.loop.perturbation import KINDS, parse_perturbation  # noqa: E402
 
-POLICIES = {"expert": "expert", "ours": str(ROOT / "fixtures" / "policy" / "ours.pt")}
+#: Row name -> policy spec. The tables in perturbation.md were measured when "expert" was the
+#: planner with memory (now "expert-legacy"); "expert" is now the state-consistent expert.
+POLICIES = {"expert": "expert", "expert-legacy": "expert-legacy", "ours": str(ROOT / "fixtures" / "policy" / "ours.pt")}
 
 
 def _seeds(text: str) -> list[int]:
