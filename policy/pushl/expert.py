@@ -267,17 +267,26 @@ class ExpertPolicy:
     def _detour(self, s: int, poses: NDArray[np.float64], st: NDArray[np.float64]) -> NDArray[np.float64]:
         """The staging pose, or a waypoint beside the goal rectangle when the second block
         is on the far side of it (so it goes around the placed block, not through it)."""
+        rel, axis, perp = self._insertion_frame(s, poses, st)
+        if rel @ axis < -self.cfg.detour_behind:
+            return st
+        return self._detour_waypoint(s, st, 1.0 if rel @ perp >= 0 else -1.0)
+
+    def _insertion_frame(self, s: int, poses: NDArray[np.float64], st: NDArray[np.float64]):
+        """(second block's cog relative to the goal rectangle centre, insertion axis of
+        staging pose ``st``, the axis turned by -pi/2), sim units."""
         th = st[2]
         axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
         perp = np.array([axis[1], -axis[0]])
-        name = BLOCK_NAMES[s]
-        rel = cog_world(name, poses[s]) - RECT_CENTRE
-        if rel @ axis < -self.cfg.detour_behind:
-            return st
-        side = 1.0 if rel @ perp >= 0 else -1.0
+        return cog_world(BLOCK_NAMES[s], poses[s]) - RECT_CENTRE, axis, perp
+
+    def _detour_waypoint(self, s: int, st: NDArray[np.float64], side: float) -> NDArray[np.float64]:
+        """The detour waypoint pose beside the goal rectangle on ``side`` (+1 / -1 along perp)."""
+        th = st[2]
+        axis = np.array([-math.sin(th), math.cos(th)])
+        perp = np.array([axis[1], -axis[0]])
         cog_t = RECT_CENTRE - axis * (self.cfg.detour_behind + 25.0) + perp * side * self.cfg.detour_side
-        cog_t = np.clip(cog_t, 80.0, 432.0)
-        return pose_with_cog(name, cog_t, th)
+        return pose_with_cog(BLOCK_NAMES[s], np.clip(cog_t, 80.0, 432.0), th)
 
     def _update_phase(self, poses: NDArray[np.float64]) -> None:
         swapped, f = self.plan  # type: ignore[misc]

@@ -46,12 +46,10 @@ from policy.pushl.expert import (
     GOAL_RECT,
     GOAL_RECT_BUF,
     R,
-    RECT_CENTRE,
     Candidate,
     ExpertConfig,
     ExpertPolicy,
     cog_world,
-    pose_with_cog,
     target_poses,
     wrap,
 )
@@ -197,19 +195,14 @@ class StateExpert(ExpertPolicy):
         the goal rectangle (as :meth:`ExpertPolicy._detour`), on the side whose whole route
         (cost to the waypoint + waypoint to staging) is shorter, so the objective has no jump
         where the block crosses the rectangle's axis."""
-        th = st[2]
-        axis = np.array([-math.sin(th), math.cos(th)])  # insertion direction
-        perp = np.array([axis[1], -axis[0]])
-        name = BLOCK_NAMES[s]
-        rel = cog_world(name, poses[s]) - RECT_CENTRE
+        rel, axis, perp = self._insertion_frame(s, poses, st)
         if rel @ axis < -self.cfg.detour_behind:
             return st, 0.0
+        name = BLOCK_NAMES[s]
         best = None
         for side in (1.0, -1.0):
-            cog_t = RECT_CENTRE - axis * (self.cfg.detour_behind + 25.0) + perp * side * self.cfg.detour_side
-            cog_t = np.clip(cog_t, 80.0, 432.0)
-            wp = pose_with_cog(name, cog_t, th)
-            rest = float(np.linalg.norm(cog_t - cog_world(name, st)))
+            wp = self._detour_waypoint(s, st, side)
+            rest = float(np.linalg.norm(cog_world(name, wp) - cog_world(name, st)))
             total = self._cost(s, poses[s], wp) + rest
             if best is None or total < best[0] - 1e-9:
                 best = (total, wp, rest)
