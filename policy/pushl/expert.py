@@ -487,23 +487,7 @@ class ExpertPolicy:
                 self.escape = None
         J0 = self._objective(poses)
         obstacles = [sg.Polygon(outline_at(n, poses[j])) for j, n in enumerate(BLOCK_NAMES)]
-        blocks = [f] if self.phase == 1 else [s]
-        if self.relaxed:
-            blocks = [f, s]
-        if self.escape is not None:
-            blocks = [self.escape[0]]
-        elif self.phase == 1:
-            # the other block may be pushed out of the goal rectangle
-            if obstacles[s].intersection(GOAL_RECT.buffer(10.0)).area > 1.0:
-                blocks.append(s)
-        T = target_poses(swapped)
-        tgt = {f: T[f], s: (self.s_goal if self.phase == 2 else T[s])}
-        cands: list[Candidate] = []
-        for j in blocks:
-            cs = self._contacts(j, poses, obstacles)
-            if (self.phase > 1 or j == f) and not self.relaxed and self.escape is None:
-                cs = [c for c in cs if self._predicted_gain(c, poses, tgt[j]) < 0.0]
-            cands += cs
+        cands = self._candidate_pushes(poses, obstacles)
         best, best_rate, best_targets = None, 1e-3, None
         for c in cands:
             run_in = self._run_in(c, agent, poses)
@@ -546,6 +530,33 @@ class ExpertPolicy:
         if self.debug:
             self.log.append((env.steps, self.phase, round(J0, 1), len(best_targets), round(best_rate, 2), len(cands)))
         return best_targets
+
+    def _candidate_pushes(self, poses: NDArray[np.float64], obstacles: list, extra=None) -> list[Candidate]:
+        """The pushes to roll out for the current plan, phase and mode: of the active block
+        (both when relaxed; the escaping block; in phase 1 also the other block when it lies
+        in the goal rectangle), pre-filtered by the first-order gain unless relaxed or
+        escaping. ``extra(j)``: more candidates for block j, put first and never filtered
+        (chained pushes)."""
+        swapped, f = self.plan  # type: ignore[misc]
+        s = 1 - f
+        if self.escape is not None:
+            blocks = [self.escape[0]]
+        elif self.relaxed:
+            blocks = [f, s]
+        else:
+            blocks = [f] if self.phase == 1 else [s]
+            # the other block may be pushed out of the goal rectangle
+            if self.phase == 1 and obstacles[s].intersection(GOAL_RECT.buffer(10.0)).area > 1.0:
+                blocks.append(s)
+        T = target_poses(swapped)
+        tgt = {f: T[f], s: (self.s_goal if self.phase == 2 else T[s])}
+        cands: list[Candidate] = []
+        for j in blocks:
+            cs = (extra(j) if extra is not None else []) + self._contacts(j, poses, obstacles)
+            if (self.phase > 1 or j == f) and not self.relaxed and self.escape is None:
+                cs = [c for c in cs if c.chained or self._predicted_gain(c, poses, tgt[j]) < 0.0]
+            cands += cs
+        return cands
 
     def _run_in(self, c: Candidate, agent: NDArray[np.float64], poses) -> list | None:
         """Targets from the pusher's position to the contact centre (approach path + run-in)."""

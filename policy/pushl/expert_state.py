@@ -346,28 +346,15 @@ class StateExpert(ExpertPolicy):
     def _best(self, env: PushLEnv, snap, poses, agent, vel, touch) -> list | None:
         """The best primitive's targets for the current phase / goal settings, or None."""
         cfg = self.cfg
-        swapped, f = self.plan  # type: ignore[misc]
-        s = 1 - f
         J0 = self._objective(poses)
         obstacles = [sg.Polygon(outline_at(n, poses[j])) for j, n in enumerate(BLOCK_NAMES)]
-        if self.escape is not None:
-            blocks = [self.escape[0]]
-        else:
-            blocks = [f] if self.phase == 1 else [s]
-            if self.relaxed:
-                blocks = [f, s]
-            elif self.phase == 1 and obstacles[s].intersection(GOAL_RECT.buffer(10.0)).area > 1.0:
-                blocks.append(s)
-        T = target_poses(swapped)
-        tgt = {f: T[f], s: (self.s_goal if self.phase == 2 else T[s])}
-        cands: list[Candidate] = []
-        for j in blocks:
-            cs = self._contacts(j, poses, obstacles)
-            if touch is not None and touch[0] == j:
-                cs = self._contact_candidates(j, touch[1], touch[2], poses, vel) + cs
-            if (self.phase > 1 or j == f) and not self.relaxed and self.escape is None:
-                cs = [c for c in cs if c.chained or self._predicted_gain(c, poses, tgt[j]) < 0.0]
-            cands += cs
+
+        def contact(j: int) -> list[Candidate]:
+            if touch is None or touch[0] != j:
+                return []
+            return self._contact_candidates(j, touch[1], touch[2], poses, vel)
+
+        cands = self._candidate_pushes(poses, obstacles, contact)
         sp = float(np.linalg.norm(vel))
         lead = self._lead_point(agent, vel)
         # a moving pusher plans on from the target it is tracking, unless that lies in a block
