@@ -116,6 +116,19 @@ def nonneg_int(what: str = "an integer") -> Callable[[str], int]:
 seed = int_in(0, SEED_MAX, "a seed (integer)")
 
 
+def seed_range(text: str) -> list[int]:
+    """Seeds ``A-B`` (inclusive) or ``A,B,C`` in [0, SEED_MAX] (:func:`s2r.core.seeds.parse_seeds`)."""
+    from s2r.core.seeds import parse_seeds
+
+    try:
+        return parse_seeds(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"must be {str(exc)[len('expected '):]}") from None
+
+
+seed_range.__name__ = "seeds"
+
+
 def split_numbers(text: str) -> list[str]:
     """Comma- and/or whitespace-separated items of ``text`` (empty items dropped)."""
     return [s for s in re.split(r"[,\s]+", str(text).strip()) if s]

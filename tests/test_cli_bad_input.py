@@ -80,6 +80,7 @@ def inputs(tmp_path_factory) -> dict[str, str]:
     ck.pop("ema")
     torch.save(ck, d / "no_ema.pt")
     f["no_ema"] = str(d / "no_ema.pt")
+    f["ckpt"] = str(ROOT / "fixtures" / "policy" / "dp.pt")
     # a one-camera rig and recordings of it
     _tiny_rig(d / "rig.yaml")
     f["rig"] = str(d / "rig.yaml")
@@ -252,6 +253,32 @@ CASES = [
     ("eval-episodes", ["policy", "eval", "--episodes", "0"], "--episodes must be at least 1"),
     ("eval-default-checkpoint", ["policy", "eval", "--action-steps", "99"], "action steps 99"),
     ("eval-temperature", ["policy", "eval", "--temperature", "nan"], "--temperature"),
+    ("collect-test-seeds", ["policy", "collect", "--checkpoint", "{ckpt}", "--seeds", "99990-100010", "--out", "c.hdf5"],
+     "test seed(s) (100000-100010)"),
+    ("collect-seeds-text", ["policy", "collect", "--checkpoint", "{ckpt}", "--seeds", "a-b", "--out", "c.hdf5"],
+     "--seeds must be A-B"),
+    ("collect-seeds-reversed", ["policy", "collect", "--checkpoint", "{ckpt}", "--seeds", "9-3", "--out", "c.hdf5"],
+     "--seeds must be A-B"),
+    ("collect-no-checkpoint", ["policy", "collect", "--checkpoint", "nope.pt", "--seeds", "6000", "--out", "c.hdf5"],
+     "no such file"),
+    ("collect-out-proc", ["policy", "collect", "--checkpoint", "{ckpt}", "--seeds", "6000", "--out", "/proc/c.hdf5"],
+     "not writable"),
+    ("collect-out-suffix", ["policy", "collect", "--checkpoint", "{ckpt}", "--seeds", "6000", "--out", "c.txt"],
+     "must be a .hdf5 or .h5 file"),
+    ("collect-out-is-ckpt", ["policy", "collect", "--checkpoint", "{demos}", "--seeds", "6000", "--out", "{demos}"],
+     "is the --checkpoint itself"),
+    ("collect-workers-0", ["policy", "collect", "--checkpoint", "{ckpt}", "--seeds", "6000", "--out", "c.hdf5",
+                           "--workers", "0"], "--workers must be at least 1"),
+    ("train-extra-is-demos", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run",
+                              "--extra-data", "{demos}"], "pass it as --data"),
+    ("train-extra-missing", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run",
+                             "--extra-data", "nope.hdf5"], "collected windows nope.hdf5: no such file"),
+    ("train-init-and-resume", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run",
+                               "--init", "{ckpt}", "--resume"], "give one of them"),
+    ("train-init-missing", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run",
+                            "--init", "nope.pt"], "no such file"),
+    ("train-init-variant", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
+                            "--init", "{ckpt}"], "trained variant 'dp', --variant says 'ours'"),
     # verify
     ("verify-tol-nan", ["verify", "rig", "--rig", "{rig}", "--recording", "{rec}", "--tol-mm", "nan"], "--tol-mm"),
     ("verify-tol-neg", ["verify", "rig", "--rig", "{rig}", "--recording", "{rec}", "--tol-mm", "-1"], "--tol-mm"),

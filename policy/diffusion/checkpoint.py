@@ -8,7 +8,13 @@ Keys (``format = "s2r.policy_checkpoint"``, ``version = 1``):
     timestep_sampler              loss-aware sampler history (tensors)
     rng                           torch generator state of the trainer
     step, train_seconds           optimiser steps done, training wall time (s)
-    dataset                       {"fingerprint", "path", "episodes", "samples"}
+    dataset                       {"fingerprint", "path", "episodes", "samples"} of the demonstrations,
+                                  plus "extra" (one {"path", "fingerprint", "windows", "episodes",
+                                  "checkpoint_sha256", "outside_normalizer"} per collected file),
+                                  "windows" ({"demos": n, "extra": [n, ...]}), "sampled" (windows
+                                  drawn per source so far: demos, then each extra file), "mixing"
+    init_from                     fine-tuning runs: {"path", "sha256", "step", "dataset"} of the
+                                  checkpoint whose weights, EMA and normalisers started the run
     history                       periodic evaluation records
 Files are written atomically; only tensors and plain python are stored, so they load with
 ``torch.load(weights_only=True)``.
@@ -98,11 +104,22 @@ def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
     return save_checkpoint(dst, slim)
 
 
+def file_sha256(path: str | Path) -> str:
+    """``"sha256:<hex>"`` of a file's bytes (which checkpoint collected / started a run)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return "sha256:" + h.hexdigest()
+
+
 def check_fingerprint(ckpt: dict[str, Any], fingerprint: str, ckpt_path: str | Path, data_path: str | Path) -> None:
     """Raise :class:`ConfigError` unless the checkpoint was trained on data with ``fingerprint``."""
     have = (ckpt.get("dataset") or {}).get("fingerprint")
     if have != fingerprint:
         raise ConfigError(
             f"policy checkpoint {ckpt_path} was trained on a different dataset: its fingerprint is {have}, "
-            f"{data_path} has {fingerprint}. Resume with the original --data file, or train into a new --out folder."
+            f"{data_path} has {fingerprint}. Resume with the original --data file, or train into a new --out folder (to fine-tune on new data: --init CKPT)."
         )

@@ -7,7 +7,10 @@ the Push-L observation layout of ``policy.pushl.task``.
 
 Windows (as Diffusion Policy's sequence sampler): ``T_p`` steps starting at every
 ``start`` in ``[-(T_s - 1), L - T_p + T_a - 1]``; indices outside the episode repeat its
-first / last step and are flagged invalid.
+first / last step and are flagged invalid (:func:`window_indices`; the collected windows
+of :mod:`policy.diffusion.collected` are built by the same rule). The diffusion loss
+scores padded steps like real ones (a window past an episode's end teaches "stay"); the
+inverse-dynamics loss skips the windows that touch one.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import hashlib
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -81,7 +85,8 @@ def load_demonstrations(path: str | Path) -> Demonstrations:
     states, actions, ends, fp_items = [], [], [], []
     with f:
         if "data" not in f:
-            raise ConfigError(f"demonstrations {path}: no /data group (expected robomimic layout /data/demo_<i>)")
+            hint = " (collected windows: pass them as --extra-data)" if "dagger" in f else ""
+            raise ConfigError(f"demonstrations {path}: no /data group (expected robomimic layout /data/demo_<i>){hint}")
         names = sorted(f["data"].keys(), key=_demo_key)
         n = 0
         for name in names:
@@ -149,17 +154,43 @@ def turn_about_goal_centre(points: np.ndarray) -> np.ndarray:
     return 2 * c - p
 
 
+def window_starts(L: int, T_p: int, T_s: int, T_a: int) -> np.ndarray:
+    """Window starts of an episode of ``L`` steps: every start in ``[-(T_s - 1), L - T_p + T_a - 1]``
+    (at least the first), relative to the episode's first step."""
+    return np.arange(-(T_s - 1), max(L - T_p + T_a - 1, -(T_s - 1)) + 1)
+
+
+def window_indices(starts: np.ndarray, lo: np.ndarray, hi: np.ndarray, T_p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Windows starting at ``starts`` (B,) of episodes spanning steps ``lo .. hi`` (B,), inclusive
+    -> step indices (B, T_p), outside the episode its first / last step, and the in-episode
+    flags (B, T_p) (``valid``)."""
+    idx = np.asarray(starts)[:, None] + np.arange(T_p)[None]
+    lo, hi = np.asarray(lo)[:, None], np.asarray(hi)[:, None]
+    return np.clip(idx, lo, hi), (idx >= lo) & (idx <= hi)
+
+
+def inside_arena(points: np.ndarray, arena: tuple[float, float] = (ARENA_LO, ARENA_HI)) -> np.ndarray:
+    """(..., 2 k) flattened (u, v) pairs -> (...) bool: every coordinate within ``arena`` (sim units)."""
+    return np.all((points >= arena[0]) & (points <= arena[1]), axis=-1)
+
+
 class WindowSampler:
     """Random training windows (normalisation is applied by the caller).
+
+    Windows ``0 .. n_demo - 1`` are the demonstrations' (every start of every episode);
+    ``extra`` (collected files, :mod:`policy.diffusion.collected`) adds its fixed windows
+    after them, file by file. :meth:`sample` draws uniformly over all windows, so each
+    source is drawn in proportion to its window count (:meth:`source_of` tells which).
 
     ``augment="rot180"``: each window whose turned copy (:func:`turn_about_goal_centre`)
     stays inside the arena (every point of its T_p steps, states and actions, within
     ``arena``, default the walls' centre lines, sim units) is drawn turned with probability 1/2. Windows near a wall are never turned:
-    their turned copy would put blocks where the walls are.
+    their turned copy would put blocks where the walls are. Collected windows are turned
+    by the same rule.
     """
 
     def __init__(self, demos: Demonstrations, T_p: int, T_s: int, T_a: int, augment: str = "none",
-                 arena: tuple[float, float] = (ARENA_LO, ARENA_HI)) -> None:
+                 arena: tuple[float, float] = (ARENA_LO, ARENA_HI), extra: Sequence[Any] = ()) -> None:
         if augment not in AUGMENTATIONS:
             raise ConfigError(f"augment = {augment!r}: expected one of {', '.join(AUGMENTATIONS)}")
         self.demos = demos
@@ -167,8 +198,7 @@ class WindowSampler:
         self.augment = augment
         starts, lo, hi = [], [], []
         for s0, e0 in zip(demos.episode_starts, demos.episode_ends):
-            L = int(e0 - s0)
-            st = np.arange(-(T_s - 1), max(L - T_p + T_a - 1, -(T_s - 1)) + 1)
+            st = window_starts(int(e0 - s0), T_p, T_s, T_a)
             starts.append(s0 + st)
             lo.append(np.full(len(st), s0))
             hi.append(np.full(len(st), e0 - 1))
@@ -180,38 +210,88 @@ class WindowSampler:
         self.turnable = np.zeros(len(self.starts), dtype=bool)
         if augment == "rot180":
             ts, ta = turn_about_goal_centre(demos.states), turn_about_goal_centre(demos.actions)
-            inside = np.all((ts >= arena[0]) & (ts <= arena[1]), axis=1) & np.all((ta >= arena[0]) & (ta <= arena[1]), axis=1)
+            inside = inside_arena(ts, arena) & inside_arena(ta, arena)
             bad = np.concatenate([[0], np.cumsum(~inside)])  # bad[i] = outside steps before i
             first = np.clip(self.starts, self.lo, self.hi)
             last = np.clip(self.starts + T_p - 1, self.lo, self.hi)
             self.turnable = (bad[last + 1] - bad[first]) == 0
             self.turned_states = torch.as_tensor(ts)
             self.turned_actions = torch.as_tensor(ta)
+        # collected windows (fixed, already padded and flagged)
+        self.n_demo = int(len(self.starts))
+        self.extra_counts = [len(x) for x in extra]
+        for x in extra:
+            if x.states.shape[1:] != (T_p, demos.states.shape[1]) or x.actions.shape[1:] != (T_p, demos.actions.shape[1]):
+                raise ConfigError(f"collected windows {x.source}: windows {x.states.shape[1:]} / {x.actions.shape[1:]}, "
+                                  f"the demonstrations give ({T_p}, {demos.states.shape[1]}) / ({T_p}, {demos.actions.shape[1]})")
+        S0, A0 = demos.states.shape[1], demos.actions.shape[1]
+        xs = np.concatenate([x.states for x in extra]) if extra else np.zeros((0, T_p, S0), np.float32)
+        xa = np.concatenate([x.actions for x in extra]) if extra else np.zeros((0, T_p, A0), np.float32)
+        xv = np.concatenate([x.valid for x in extra]) if extra else np.zeros((0, T_p), bool)
+        self.extra_states, self.extra_actions = torch.as_tensor(xs), torch.as_tensor(xa)
+        self.extra_valid = torch.as_tensor(xv)
+        self.extra_turnable = np.zeros(len(xs), dtype=bool)
+        if augment == "rot180" and len(xs):
+            txs, txa = turn_about_goal_centre(xs), turn_about_goal_centre(xa)
+            self.extra_turnable = (inside_arena(txs, arena) & inside_arena(txa, arena)).all(axis=1)
+            self.extra_turned_states, self.extra_turned_actions = torch.as_tensor(txs), torch.as_tensor(txa)
 
     def __len__(self) -> int:
-        return int(len(self.starts))
+        return self.n_demo + int(len(self.extra_states))
+
+    def source_of(self, which: np.ndarray) -> np.ndarray:
+        """Window indices (B,) -> their source: 0 = the demonstrations, i = the i-th extra file."""
+        bounds = np.cumsum([self.n_demo, *self.extra_counts])
+        return np.searchsorted(bounds, np.asarray(which), side="right")
 
     def _step_indices(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Windows ``w`` (B,) -> their steps' indices (B, T_p) into the concatenated arrays
-        (outside the episode: its first / last step) and the in-episode flags (B, T_p)."""
-        idx = self.starts[w][:, None] + np.arange(self.T_p)[None]
-        lo, hi = self.lo[w][:, None], self.hi[w][:, None]
-        return np.clip(idx, lo, hi), (idx >= lo) & (idx <= hi)
+        """Demonstration windows ``w`` (B,) -> their steps' indices (B, T_p) into the concatenated
+        arrays (outside the episode: its first / last step) and the in-episode flags (B, T_p)."""
+        return window_indices(self.starts[w], self.lo[w], self.hi[w], self.T_p)
 
     def normalizer_data(self) -> tuple[np.ndarray, np.ndarray]:
-        """States and actions the normalisers must cover: the demonstrations, plus the turned
-        steps of turnable windows when augmenting."""
-        if self.augment == "none" or not self.turnable.any():
-            return self.demos.states, self.demos.actions
-        idx = np.unique(self._step_indices(np.flatnonzero(self.turnable))[0])
-        return (np.concatenate([self.demos.states, self.turned_states.numpy()[idx]]),
-                np.concatenate([self.demos.actions, self.turned_actions.numpy()[idx]]))
+        """States and actions the normalisers must cover: the demonstrations and the collected
+        windows, plus the turned steps of turnable windows when augmenting."""
+        S, A = [self.demos.states], [self.demos.actions]
+        if len(self.extra_states):
+            S.append(self.extra_states.numpy().reshape(-1, S[0].shape[1]))
+            A.append(self.extra_actions.numpy().reshape(-1, A[0].shape[1]))
+        if self.augment != "none" and self.turnable.any():
+            idx = np.unique(self._step_indices(np.flatnonzero(self.turnable))[0])
+            S.append(self.turned_states.numpy()[idx])
+            A.append(self.turned_actions.numpy()[idx])
+        if self.augment != "none" and self.extra_turnable.any():
+            S.append(self.extra_turned_states.numpy()[self.extra_turnable].reshape(-1, S[0].shape[1]))
+            A.append(self.extra_turned_actions.numpy()[self.extra_turnable].reshape(-1, A[0].shape[1]))
+        if len(S) == 1:
+            return S[0], A[0]
+        return np.concatenate(S), np.concatenate(A)
 
     def get(self, which: torch.Tensor, turn: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Windows ``which`` (B,) -> states (B, T_p, S), actions (B, T_p, A), valid (B, T_p).
 
         ``turn`` (B,) bool: draw those windows turned (only where they are turnable)."""
         w = which.numpy()
+        x = w >= self.n_demo
+        if not x.any():
+            return self._get_demo(w, turn)
+        B = len(w)
+        S = torch.empty((B, self.T_p, self.extra_states.shape[-1]), dtype=self.extra_states.dtype)
+        A = torch.empty((B, self.T_p, self.extra_actions.shape[-1]), dtype=self.extra_actions.dtype)
+        V = torch.empty((B, self.T_p), dtype=torch.bool)
+        d, xt = torch.as_tensor(~x), torch.as_tensor(x)
+        if (~x).any():
+            S[d], A[d], V[d] = self._get_demo(w[~x], None if turn is None else turn[d])
+        j = torch.as_tensor(w[x] - self.n_demo)
+        Sx, Ax = self.extra_states[j], self.extra_actions[j]
+        if turn is not None and self.augment != "none":
+            t = (turn[xt] & torch.as_tensor(self.extra_turnable[j.numpy()]))[:, None, None]
+            Sx = torch.where(t, self.extra_turned_states[j], Sx)
+            Ax = torch.where(t, self.extra_turned_actions[j], Ax)
+        S[xt], A[xt], V[xt] = Sx, Ax, self.extra_valid[j]
+        return S, A, V
+
+    def _get_demo(self, w: np.ndarray, turn: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         idx_np, valid = self._step_indices(w)
         idx = torch.as_tensor(idx_np)
         S, A = self.states[idx], self.actions[idx]
@@ -222,7 +302,14 @@ class WindowSampler:
         return S, A, torch.as_tensor(valid)
 
     def sample(self, batch: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``batch`` windows drawn uniformly over all windows (see :meth:`sample_indexed`)."""
+        return self.sample_indexed(batch, generator)[1:]
+
+    def sample_indexed(self, batch: int, generator: torch.Generator
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(which (B,), states, actions, valid): uniform over all windows, each turned with
+        probability 1/2 when augmenting (where turnable)."""
         which = torch.randint(len(self), (batch,), generator=generator)
         if self.augment == "none":
-            return self.get(which)
-        return self.get(which, torch.rand(batch, generator=generator) < 0.5)
+            return (which, *self.get(which))
+        return (which, *self.get(which, torch.rand(batch, generator=generator) < 0.5))

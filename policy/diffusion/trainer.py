@@ -8,6 +8,13 @@ cosine learning rate, EMA update. ``last.pt`` is written every ``checkpoint_ever
 steps; with ``eval_every`` a few closed-loop episodes are run and ``best.pt`` keeps the best.
 Resuming restores weights, optimiser, EMA, sampler history and the generator, so an
 interrupted run continues exactly; it refuses a different dataset (fingerprint).
+
+Collected windows (``extra_data``, :mod:`policy.diffusion.collected`) are drawn together
+with the demonstration windows, uniformly over all windows. Fine-tuning (``init``) starts
+a new run from another checkpoint's weights, EMA and normalisers (kept: the network's
+input / output scaling must not change under its weights) with a fresh optimiser and
+learning-rate schedule, on any data; the checkpoint records where it started
+(``init_from``) and every file with its fingerprint and window count.
 """
 
 from __future__ import annotations
@@ -18,12 +25,13 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
-from policy.diffusion.checkpoint import check_fingerprint, load_checkpoint, save_checkpoint
+from policy.diffusion.checkpoint import check_fingerprint, file_sha256, load_checkpoint, save_checkpoint
+from policy.diffusion.collected import CollectedWindows, load_collected
 from policy.diffusion.config import (
     PolicyConfig,
     TrainConfig,
@@ -58,6 +66,7 @@ class Trainer:
         train_cfg: TrainConfig,
         out_dir: str | Path,
         normalizers: tuple[Normalizer, Normalizer] | None = None,
+        extra: Sequence[CollectedWindows] = (),
     ) -> None:
         policy_cfg.validate()
         if demos.states.shape[1] != policy_cfg.state_dim or demos.actions.shape[1] != policy_cfg.action_dim:
@@ -72,12 +81,16 @@ class Trainer:
         self.ema = EMA(self.model, train_cfg.ema_max_decay)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
         self.tsampler = make_timestep_sampler(policy_cfg.diffusion.timestep_sampler, self.model.diffusion.num_timesteps)
-        self.windows = WindowSampler(demos, policy_cfg.T_p, policy_cfg.T_s, policy_cfg.T_a, train_cfg.augment)
+        self.extra = list(extra)
+        self.windows = WindowSampler(demos, policy_cfg.T_p, policy_cfg.T_s, policy_cfg.T_a, train_cfg.augment,
+                                     extra=self.extra)
         self.gen = torch.Generator().manual_seed(train_cfg.seed)
         if normalizers is None:
             norm_states, norm_actions = self.windows.normalizer_data()
             normalizers = (Normalizer.fit(norm_states), Normalizer.fit(norm_actions))
         self.state_norm, self.action_norm = normalizers
+        self.sampled = np.zeros(1 + len(self.extra), dtype=np.int64)  # windows drawn per source
+        self.init_from: dict[str, Any] | None = None
         self.step = 0
         self.train_seconds = 0.0
         self.history: list[dict[str, Any]] = []
@@ -86,7 +99,8 @@ class Trainer:
     # ---- one step --------------------------------------------------------------------
     def train_step(self) -> dict[str, float]:
         cfg = self.tcfg
-        S, A, V = self.windows.sample(cfg.batch_size, self.gen)
+        which, S, A, V = self.windows.sample_indexed(cfg.batch_size, self.gen)
+        self.sampled += np.bincount(self.windows.source_of(which.numpy()), minlength=len(self.sampled))
         Sn, An = self.state_norm.normalize(S), self.action_norm.normalize(A)
         t, w = self.tsampler.sample(cfg.batch_size, self.gen)
         x = Sn if self.pcfg.uses_states else An
@@ -128,10 +142,16 @@ class Trainer:
                 "path": self.demos.source,
                 "episodes": self.demos.num_episodes,
                 "samples": int(len(self.demos.states)),
+                "extra": [self._extra_summary(x) for x in self.extra],
+                "windows": {"demos": self.windows.n_demo, "extra": list(self.windows.extra_counts)},
+                "sampled": self.sampled.tolist(),
+                "mixing": "uniform over all windows",
             },
             "history": list(self.history),
             "best_score": self.best_score,
         }
+        if self.init_from is not None:
+            p["init_from"] = self.init_from
         if not slim:
             ts = {k: torch.as_tensor(v) for k, v in self.tsampler.state_dict().items()}
             p.update(
@@ -141,6 +161,20 @@ class Trainer:
                 rng=self.gen.get_state(),
             )
         return p
+
+    def _extra_summary(self, x: CollectedWindows) -> dict[str, Any]:
+        """A collected file's record, with the fraction of its state entries the normaliser
+        maps outside [-1, 1] (states the demonstrations never showed)."""
+        n = self.state_norm.normalize(x.states[x.valid]) if len(x) else np.zeros((0, 1))
+        return {**x.summary(), "outside_normalizer": float(np.mean(np.abs(n) > 1.0 + 1e-6)) if n.size else 0.0}
+
+    def init_weights(self, data: dict[str, Any], path: str | Path) -> None:
+        """Start from checkpoint ``data``'s weights (raw, else its EMA weights) and EMA (its
+        update count included); optimiser, step and schedule start afresh."""
+        self.model.load_state_dict(data["model"] if isinstance(data.get("model"), dict) else data["ema"]["model"])
+        self.ema.load_state_dict(data["ema"])
+        self.init_from = {"path": str(path), "sha256": file_sha256(path), "step": int(data.get("step", 0)),
+                          "dataset": data.get("dataset")}
 
     def save(self, path: str | Path, slim: bool = False) -> Path:
         return save_checkpoint(path, self.payload(slim))
@@ -155,6 +189,10 @@ class Trainer:
         self.train_seconds = float(data.get("train_seconds", 0.0))
         self.history = list(data.get("history", []))
         self.best_score = float(data.get("best_score", -1.0))
+        sampled = (data.get("dataset") or {}).get("sampled")
+        if sampled is not None and len(sampled) == len(self.sampled):
+            self.sampled = np.asarray(sampled, dtype=np.int64)
+        self.init_from = data.get("init_from")
 
     # ---- loop ------------------------------------------------------------------------
     def ema_policy(self) -> Any:
@@ -226,6 +264,20 @@ class Trainer:
             bar.close()
 
 
+def check_extra_fingerprints(ckpt: dict[str, Any], extras: Sequence[CollectedWindows], ckpt_path: str | Path) -> None:
+    """Raise :class:`ConfigError` unless ``extras`` are the collected files the checkpoint was
+    trained on (same fingerprints, same order)."""
+    have = [x.get("fingerprint") for x in (ckpt.get("dataset") or {}).get("extra", [])]
+    given = [x.fingerprint for x in extras]
+    if have != given:
+        raise ConfigError(
+            f"policy checkpoint {ckpt_path} was trained with {len(have)} --extra-data file(s), given {len(given)} "
+            f"{'that differ' if len(have) == len(given) else ''}".rstrip()
+            + ": --resume needs the same files in the same order; to train on grown data, fine-tune into a new "
+            "--out folder with --init CKPT"
+        )
+
+
 def make_periodic_evaluator(cfg: TrainConfig) -> Evaluator | None:
     """A few episodes on seeds ``eval_seed_start...`` (not the test seeds), or None if the
     Push-L environment is not importable."""
@@ -265,19 +317,35 @@ def train(
     progress: bool = True,
     stop_at: int | None = None,
     max_minutes: float | None = None,
+    extra_data: Sequence[str | Path] = (),
+    init: str | Path | None = None,
 ) -> Trainer:
-    """Train (or resume) one variant on a demonstration file; returns the finished trainer.
+    """Train (or resume, or fine-tune) one variant on a demonstration file (plus collected
+    windows ``extra_data``); returns the finished trainer.
 
     ``out_dir/last.pt`` holds the full state; with ``resume`` it is loaded (its configs win,
     except ``steps`` / ``batch_size``, the training-only policy settings
     :data:`RESUMABLE_POLICY_KEYS` and the bookkeeping settings :data:`RESUMABLE_TRAIN_KEYS`
     given here; any other setting given with a different value is refused) and the dataset
-    fingerprint must match.
+    fingerprints (demonstrations and every extra file, in order) must match.
+
+    ``init``: fine-tune, a new run in ``out_dir`` from that checkpoint's weights, EMA,
+    normalisers and configs (the network cannot change: only :data:`RESUMABLE_POLICY_KEYS`;
+    every training setting may), fresh optimiser and schedule over ``steps``; any data.
     """
     out_dir = Path(out_dir)
+    if init is not None and resume:
+        raise ConfigError("--init starts a new fine-tuning run and --resume continues OUT/last.pt: give one of them "
+                          "(a fine-tuning run is resumed with --resume alone)")
     demos = load_demonstrations(data)
     last = out_dir / "last.pt"
     ckpt = None
+    init_ckpt = None
+    if init is not None:
+        init_ckpt = load_checkpoint(init)
+        if last.is_file():
+            raise ConfigError(f"{last} exists: --init starts a new run; choose another --out folder "
+                              "(or --resume without --init to continue that run)")
     if resume and not last.is_file():
         raise ConfigError(f"--resume: {last} does not exist (nothing to continue); drop --resume to start a new run")
     if resume:
@@ -286,16 +354,20 @@ def train(
         if missing:
             raise ConfigError(f"{last}: cannot be resumed: it lacks {', '.join(missing)} (an exported checkpoint?)")
         check_fingerprint(ckpt, demos.fingerprint, last, data)
-        pcfg = policy_config_from_dict(ckpt["policy_config"])
+    src = ckpt if ckpt is not None else init_ckpt
+    src_path = last if ckpt is not None else init
+    if src is not None:
+        pcfg = policy_config_from_dict(src["policy_config"])
+        flag = "--resume" if ckpt is not None else "--init"
         if pcfg.variant != variant:
-            raise ConfigError(f"{last}: trained variant {pcfg.variant!r}, --variant says {variant!r}")
-        tcfg = train_config_from_dict(ckpt["train_config"])
+            raise ConfigError(f"{src_path}: trained variant {pcfg.variant!r}, --variant says {variant!r}")
+        tcfg = train_config_from_dict(src.get("train_config") or {})
         over = dict(policy_overrides or {})
         saved, asked = to_dict(pcfg), to_dict(replace(pcfg, **over))
         fixed = sorted(k for k in over if k not in RESUMABLE_POLICY_KEYS and asked[k] != saved[k])
         if fixed:
             raise ConfigError(
-                f"{last}: --resume keeps the network of the checkpoint; {', '.join(fixed)} cannot change "
+                f"{src_path}: {flag} keeps the network of the checkpoint; {', '.join(fixed)} cannot change "
                 f"(only {', '.join(RESUMABLE_POLICY_KEYS)} can)"
             )
         pcfg = replace(pcfg, **over)
@@ -303,7 +375,7 @@ def train(
         t_over = dict(train_overrides or {})
         t_saved = to_dict(tcfg)
         t_fixed = sorted(k for k in t_over if k not in RESUMABLE_TRAIN_KEYS and t_over[k] != t_saved.get(k))
-        if t_fixed:
+        if t_fixed and ckpt is not None:
             raise ConfigError(
                 f"{last}: --resume continues the checkpoint's optimisation; "
                 + ", ".join(f"{k} = {t_saved.get(k)!r} (asked {t_over[k]!r})" for k in t_fixed)
@@ -315,19 +387,24 @@ def train(
             raise ConfigError(f"{last} exists: pass --resume to continue it, or choose another --out folder")
         pcfg = replace(PolicyConfig(variant=variant), **(policy_overrides or {}))
         tcfg = replace(TrainConfig(), **(train_overrides or {}))
+    extras = [load_collected(p, T_p=pcfg.T_p, T_s=pcfg.T_s) for p in extra_data]
+    if ckpt is not None:
+        check_extra_fingerprints(ckpt, extras, last)
     if steps is not None:
         tcfg.steps = int(steps)
     if batch_size is not None:
         tcfg.batch_size = int(batch_size)
     norms = None
-    if ckpt is not None:
+    if src is not None:
         norms = (
-            Normalizer.from_state_dict(ckpt["normalizers"]["state"]),
-            Normalizer.from_state_dict(ckpt["normalizers"]["action"]),
+            Normalizer.from_state_dict(src["normalizers"]["state"]),
+            Normalizer.from_state_dict(src["normalizers"]["action"]),
         )
-    trainer = Trainer(demos, pcfg, tcfg, out_dir, norms)
+    trainer = Trainer(demos, pcfg, tcfg, out_dir, norms, extras)
     if ckpt is not None:
         trainer.load_state(ckpt)
+    elif init_ckpt is not None:
+        trainer.init_weights(init_ckpt, init)
     if evaluator == "auto":
         evaluator = make_periodic_evaluator(tcfg) if tcfg.eval_every else None
     trainer.run(evaluator if callable(evaluator) else None, progress=progress, stop_at=stop_at, max_minutes=max_minutes)

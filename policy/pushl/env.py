@@ -224,6 +224,24 @@ class PushLEnv:
         self.agent.position = (u, v)
         self.agent.velocity = (vu, vv)
 
+    @classmethod
+    def replayed(cls, init_state: ArrayLike, actions: ArrayLike, config: PushLConfig | None = None) -> "PushLEnv":
+        """A new env in exactly the state an episode reached: ``reset(state=init_state)``,
+        then ``actions`` (k, 2) simulated in order (``steps`` = k).
+
+        Unlike :meth:`save` / :meth:`restore` (and ``copy.deepcopy``, which copies the
+        pymunk space), replaying rebuilds pymunk's contact caches as well, so the copy
+        continues bit for bit as the original would under the same actions (a restored
+        snapshot drifted ~0.02 units over 20 pushing steps). Cost: one control step per
+        action (~40 us each).
+        """
+        env = cls(config)
+        env.reset(state=init_state)
+        for a in np.asarray(actions, dtype=float).reshape(-1, 2):
+            env.simulate(a)
+        env.steps = len(np.asarray(actions).reshape(-1, 2))
+        return env
+
     # ------------------------------------------------------------------ episode
     def observation(self) -> NDArray[np.float64]:
         """The (30,) observation (see module doc)."""

@@ -129,23 +129,11 @@ def run_episode(
 
 
 def parse_seed_range(text: str) -> list[int]:
-    """``"A-B"`` (inclusive) or ``"A,B,C"`` -> list of seeds."""
-    from s2r.core.seeds import SEED_MAX
+    """``"A-B"`` (inclusive) or ``"A,B,C"`` -> list of seeds (:func:`s2r.core.seeds.parse_seeds`)."""
+    from s2r.core.seeds import SEED_MAX, parse_seeds
 
     try:
-        if "-" in text.strip().lstrip("-"):
-            a, b = text.split("-", 1)
-            lo, hi = int(a), int(b)
-            if hi < lo:
-                raise ValueError
-            seeds = list(range(lo, hi + 1)) if hi - lo < 10_000_000 else None
-            if seeds is None:
-                raise ValueError
-        else:
-            seeds = [int(s) for s in text.split(",") if s.strip()]
-        if not seeds or min(seeds) < 0 or max(seeds) > SEED_MAX:
-            raise ValueError
-        return seeds
+        return parse_seeds(text)
     except ValueError:
         raise S2RError(
             f"--seeds {text!r}: expected A-B (inclusive, A <= B) or a non-empty comma list of seeds in [0, {SEED_MAX}]"

@@ -1,4 +1,5 @@
-"""``s2r policy``: train and evaluate the Push-L diffusion policies (ours, ours-no-inv, dp)."""
+"""``s2r policy``: train, evaluate, export the Push-L diffusion policies (ours, ours-no-inv, dp)
+and collect on-policy expert labels for them (DAgger)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,14 @@ def register(subparsers: Any) -> None:
                    help="output folder (last.pt, ema_<step>.pt, best.pt, train_log.jsonl)")
     p.add_argument("--steps", type=at.positive_int(), default=None, help="total optimiser steps (default 20000)")
     p.add_argument("--batch", type=at.positive_int(), default=None, help="batch size (default 128)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (same --data required)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from OUT/last.pt (same --data and --extra-data required)")
+    p.add_argument("--extra-data", action="append", default=[], metavar="COLLECTED",
+                   help="collected windows (`s2r policy collect`), drawn with the demonstration windows, uniformly "
+                        "over all windows; repeatable")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="fine-tune: a new run in --out starting from CKPT's weights, EMA, normalisers and configs "
+                        "(fresh optimiser and schedule over --steps; the network cannot change)")
     p.add_argument("--lr", type=at.positive_float(), default=None, help="peak learning rate (default 1e-3)")
     p.add_argument("--threads", type=at.positive_int(), default=None, help="torch threads (default 1)")
     p.add_argument("--checkpoint-every", type=at.positive_int(), default=None,
@@ -58,6 +66,22 @@ def register(subparsers: Any) -> None:
     e.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     e.set_defaults(func=_eval)
 
+    c = sub.add_parser("collect", help="Roll a checkpoint out and label its states with the expert (DAgger windows).")
+    c.add_argument("--checkpoint", required=True, help="policy checkpoint (.pt) to roll out")
+    c.add_argument("--seeds", required=True, type=at.seed_range,
+                   help="seeds A-B or a comma list (not the test seeds 100000-100049)")
+    c.add_argument("--out", required=True, type=at.output_file((".hdf5", ".h5"), "file"),
+                   help="collected windows file (HDF5, the /dagger group; train with --extra-data)")
+    c.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per rollout (default 500)")
+    c.add_argument("--workers", type=at.positive_int(), default=1,
+                   help="parallel processes (the file does not depend on it; default 1)")
+    c.add_argument("--expert", choices=["expert", "expert-legacy"], default="expert",
+                   help="labelling expert (default: the state expert)")
+    c.add_argument("--replan-every", type=at.positive_int(), default=4,
+                   help="the expert re-plans from the state after this many targets (default 4)")
+    c.add_argument("--json", action="store_true", help="print the counts as JSON on stdout")
+    c.set_defaults(func=_collect)
+
     x = sub.add_parser("export", help="Write a slim copy of a checkpoint (EMA weights, config, normalisers).")
     x.add_argument("--checkpoint", required=True)
     x.add_argument("--out", required=True, type=at.output_file((".pt",), "checkpoint"))
@@ -80,7 +104,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.pusher_loss_weight is not None:
         p_over["pusher_loss_weight"] = args.pusher_loss_weight
     tr = train(args.data, args.variant, args.out, steps=args.steps, batch_size=args.batch, resume=args.resume,
-               policy_overrides=p_over, train_overrides=t_over, max_minutes=args.minutes)
+               policy_overrides=p_over, train_overrides=t_over, max_minutes=args.minutes,
+               extra_data=args.extra_data, init=args.init)
     print(f"trained {args.variant}: {tr.step} steps, {tr.train_seconds / 60:.1f} min; checkpoint {tr.out_dir / 'last.pt'}",
           file=sys.stderr)
     return 0
@@ -114,6 +139,27 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"{pol.name}: success {res['success_rate']:.3f} ({res['episodes']} episodes), "
               f"score {res['mean_score']:.3f}, inference {res['inference_ms_median']:.1f} ms median "
               f"({res['inference_ms_p95']:.1f} ms p95)")
+    return 0
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from policy.diffusion.checkpoint import load_checkpoint
+    from policy.pushl.dagger import check_training_seeds, collect
+    from s2r.argtypes import same_file
+    from s2r.core.errors import S2RError
+
+    check_training_seeds(args.seeds)
+    if same_file(args.checkpoint, args.out):
+        raise S2RError(f"--out {args.out} is the --checkpoint itself; choose another output file")
+    load_checkpoint(args.checkpoint)  # missing / foreign files fail here, before any work
+    res = collect(args.checkpoint, args.seeds, args.out, max_steps=args.max_steps, workers=args.workers,
+                  expert=args.expert, replan_every=args.replan_every, progress=True)
+    if args.json:
+        print_json(res)
+    else:
+        print(f"collected {res['windows']} windows from {res['episodes']} rollouts ({res['successes']} successes); "
+              f"labelling {res['label_seconds']:.1f} s ({res['seconds_per_label']} s per label); wrote {res['path']}",
+              file=sys.stderr)
     return 0
 
 
