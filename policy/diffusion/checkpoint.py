@@ -90,11 +90,13 @@ def check_checkpoint(data: dict[str, Any], path: str | Path) -> None:
                                   "(trained on bad data?)")
 
 
-def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
-    """Copy ``src`` to ``dst`` without the training-only state (a small file to ship)."""
+def export_checkpoint(src: str | Path, dst: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Copy ``src`` to ``dst`` without the training-only state (a small file to ship);
+    ``extra`` keys (plain python / tensors) are added or replace the copied ones."""
     data = load_checkpoint(src)
     slim = {k: v for k, v in data.items() if k not in TRAINING_ONLY_KEYS and k not in ("format", "version")}
     slim["exported_from"] = str(src)
+    slim.update(extra or {})
     return save_checkpoint(dst, slim)
 
 

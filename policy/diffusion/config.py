@@ -18,6 +18,7 @@ units. Everything the networks see is normalised per dimension to [-1, 1].
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,7 +69,30 @@ class DiffusionConfig:
         num_inference_steps: denoising steps at inference (respaced schedule).
         init_noise_temperature: x_T = temperature * N(0, I).
         clip_sample: clip the predicted x_0 to [-1, 1] at every step.
-        ddim_eta: DDIM stochasticity (0 = deterministic).
+        ddim_eta: DDIM stochasticity (0 = deterministic, 1 = the DDPM posterior variance;
+            ``sampler: ddim`` only).
+        input_perturbation: gamma of input perturbation (Ning et al. 2023, "DDPM-IP"; the
+            authors' ``input_perturbation: 0.1``); 0 = off. The network sees
+            ``x_t = sqrt(ab) x_0 + sqrt(1 - ab) (eps + gamma xi)`` (xi ~ N(0, I), drawn
+            from the trainer's generator only when gamma > 0) while its target stays the
+            one of the UNperturbed ``x_t``: eps, x_0, or v = sqrt(ab) eps - sqrt(1 - ab) x_0
+            with the clean eps (diffusers' convention, ``get_velocity(x_0, eps, t)``).
+            The perturbation stands in for the error the sampler's own earlier steps leave
+            in x_t, so every target is the one of the true x_t the perturbed input
+            approximates. Training only; a resumed run may change it.
+        t0_term: decoder likelihood of the t = 0 variational term: ``"gaussian"`` (the
+            continuous density, today's; can be negative: with sigma ~0.025 it reaches
+            about -5 bits per entry and the loss-aware sampler then over-draws t = 0) or
+            ``"discretized"`` (improved DDPM's discretised Gaussian: the probability of the
+            bin of width ``t0_bin_width`` around x_0, the two edge bins open to -inf /
+            +inf; a probability, so its NLL is >= 0). Training only.
+        t0_bin_width: bin width of the discretised t = 0 likelihood, in normalised units
+            (data in [-1, 1]). Default 2/255, improved DDPM's 8-bit grid: the normaliser
+            maps each Push-L coordinate's span (about 400-500 sim units) onto 2, so a bin
+            is about 1.6-2 sim units, finer than anything the task resolves (a block
+            8 units off already fails the coverage test; the PD pusher lags by several
+            units). With sigma >> width the term is the continuous NLL + log2(1 / width)
+            (= +7 bits per entry at 2/255). Training only.
     """
 
     num_train_timesteps: int = 100
@@ -82,6 +106,81 @@ class DiffusionConfig:
     init_noise_temperature: float = 0.5
     clip_sample: bool = True
     ddim_eta: float = 0.0
+    input_perturbation: float = 0.0
+    t0_term: str = "gaussian"
+    t0_bin_width: float = 2.0 / 255.0
+
+    def validate(self) -> None:
+        """Raise :class:`s2r.core.errors.ConfigError` naming the first bad field."""
+        from s2r.core.errors import ConfigError
+
+        def finite(name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> None:
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+            if not ok:
+                lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
+                raise ConfigError(f"diffusion.{name} = {v!r}: expected a number in {lb}{lo:g}, {hi:g}{rb}")
+
+        for name, allowed in (("beta_schedule", ("cosine", "linear")), ("prediction_type", ("epsilon", "sample", "v")),
+                              ("timestep_sampler", ("loss-aware", "uniform")), ("sampler", SAMPLERS),
+                              ("t0_term", T0_TERMS)):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"diffusion.{name} = {getattr(self, name)!r}: expected one of {', '.join(allowed)}")
+        for name in ("num_train_timesteps", "num_inference_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"diffusion.{name} = {v!r}: expected an integer >= 1")
+        finite("vlb_weight", 0.0, math.inf, hi_open=True)
+        finite("init_noise_temperature", 0.0, math.inf, hi_open=True)
+        finite("ddim_eta", 0.0, 1.0)
+        finite("input_perturbation", 0.0, 1.0)
+        finite("t0_bin_width", 0.0, 2.0, lo_open=True)
+
+
+#: inference samplers of :meth:`policy.diffusion.gaussian_diffusion.GaussianDiffusion.sample`
+SAMPLERS: tuple[str, ...] = ("ddim", "ddpm")
+#: decoder likelihoods of the t = 0 variational term
+T0_TERMS: tuple[str, ...] = ("gaussian", "discretized")
+
+
+def with_sampling(
+    cfg: DiffusionConfig,
+    sampler: str | None = None,
+    num_steps: int | None = None,
+    temperature: float | None = None,
+    eta: float | None = None,
+) -> DiffusionConfig:
+    """``cfg`` with the inference settings replaced where given (None keeps the config's);
+    the training settings are untouched, so any checkpoint can be sampled differently
+    without retraining.
+
+    Args:
+        sampler: ``"ddim"`` or ``"ddpm"``.
+        num_steps: denoising steps (>= 1; a respaced schedule when below the training T).
+        temperature: x_T = temperature * N(0, I) (finite, >= 0).
+        eta: DDIM stochasticity in [0, 1]; only with the ddim sampler (DDPM draws from its
+            own, learned-range posterior variance).
+
+    Raises:
+        ConfigError: a value out of range, or ``eta`` for the ddpm sampler.
+    """
+    from s2r.core.errors import ConfigError
+
+    over: dict[str, Any] = {}
+    if sampler is not None:
+        over["sampler"] = sampler
+    if num_steps is not None:
+        over["num_inference_steps"] = num_steps
+    if temperature is not None:
+        over["init_noise_temperature"] = float(temperature)
+    if eta is not None:
+        over["ddim_eta"] = float(eta)
+    out = dataclasses.replace(cfg, **over)
+    out.validate()
+    if eta is not None and eta > 0 and out.sampler != "ddim":
+        raise ConfigError(f"eta = {eta:g} applies to the ddim sampler only (this one samples with {out.sampler})")
+    return out
 
 
 @dataclass
@@ -162,6 +261,7 @@ class PolicyConfig:
             raise ConfigError(f"pusher_loss_weight = {self.pusher_loss_weight}: must be > 0")
         if self.inverse.T_h > self.T_s:
             raise ConfigError(f"T_h = {self.inverse.T_h} must not exceed T_s = {self.T_s}")
+        self.diffusion.validate()
 
     @property
     def uses_states(self) -> bool:
@@ -180,7 +280,12 @@ class TrainConfig:
         warmup_steps: warm-up length.
         weight_decay: AdamW weight decay.
         grad_clip: max gradient norm (0 = off).
-        ema_max_decay: EMA decay cap; decay = min(cap, (1 + step) / (10 + step)).
+        ema_max_decay: EMA decay cap (see :func:`policy.diffusion.ema.ema_decay`).
+        ema_power: 0 = today's EMA warm-up, decay = min(cap, (1 + n) / (10 + n)); > 0 =
+            the Diffusion Policy / diffusers ``EMAModel`` power warm-up,
+            decay = min(cap, 1 - (1 + n)^-power) (n = EMA updates done; the authors' use
+            power 0.75 with cap 0.9999). Must match on resume.
+        adam_betas: AdamW (beta1, beta2), each in [0, 1) (the authors': (0.95, 0.999)).
         checkpoint_every: write ``last.pt`` every this many steps.
         snapshot_every: keep an EMA-only ``ema_<step>.pt`` every this many steps (0 = off).
         eval_every: closed-loop evaluation every this many steps (0 = off).
@@ -202,6 +307,8 @@ class TrainConfig:
     weight_decay: float = 1e-6
     grad_clip: float = 1.0
     ema_max_decay: float = 0.999
+    ema_power: float = 0.0
+    adam_betas: tuple[float, float] = (0.9, 0.999)
     checkpoint_every: int = 1000
     snapshot_every: int = 2000
     eval_every: int = 2000
@@ -212,6 +319,47 @@ class TrainConfig:
     seed: int = 0
     num_threads: int = 1
     augment: str = "none"
+
+    def validate(self) -> None:
+        """Raise :class:`s2r.core.errors.ConfigError` if the EMA or AdamW settings are out of range."""
+        from s2r.core.errors import ConfigError
+
+        def ok(v: Any, lo: float, hi: float) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v < hi
+
+        if not ok(self.ema_max_decay, 0.0, 1.0):
+            raise ConfigError(f"ema_max_decay = {self.ema_max_decay!r}: expected a number in [0, 1)")
+        if not ok(self.ema_power, 0.0, math.inf):
+            raise ConfigError(f"ema_power = {self.ema_power!r}: expected a finite number >= 0 (0 = off)")
+        betas = tuple(self.adam_betas)
+        if len(betas) != 2 or not all(ok(b, 0.0, 1.0) for b in betas):
+            raise ConfigError(f"adam_betas = {self.adam_betas!r}: expected two numbers in [0, 1)")
+
+
+def with_overrides(cfg: Any, overrides: dict[str, Any]) -> Any:
+    """A copy of dataclass ``cfg`` with ``overrides`` applied; a key ``"sub.field"`` replaces
+    one field of the nested dataclass ``cfg.sub`` (the rest of it is kept)."""
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        if "." in key:
+            sub, name = key.split(".", 1)
+            nested.setdefault(sub, {})[name] = value
+        else:
+            top[key] = value
+    out = dataclasses.replace(cfg, **top)
+    for sub, over in nested.items():
+        out = dataclasses.replace(out, **{sub: with_overrides(getattr(out, sub), over)})
+    return out
+
+
+def lookup(data: dict[str, Any], key: str) -> Any:
+    """``data["a"]["b"]`` for ``key = "a.b"`` (a plain dict of :func:`to_dict`; None if absent)."""
+    for part in key.split("."):
+        if not isinstance(data, dict) or part not in data:
+            return None
+        data = data[part]
+    return data
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

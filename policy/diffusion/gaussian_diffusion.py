@@ -5,7 +5,8 @@ Training (improved DDPM, Nichol & Dhariwal 2021): the network outputs eps and, w
 ``learn_sigma``, an interpolation value v in [-1, 1] per entry; the variance is
 ``exp(frac * log beta_t + (1 - frac) * log beta~_t)``, ``frac = (v + 1) / 2``.
 L_hybrid = L_simple + lambda * T * L_t where L_t is the variational-bound term of the sampled
-step (KL of the posterior to the model, in bits per entry; the decoder NLL at t = 0). L_t
+step (KL of the posterior to the model, in bits per entry; the decoder NLL at t = 0,
+continuous or discretised: ``t0_term``). L_t
 trains only the variance: it reuses the SAME network output with eps detached, so one
 forward pass gives both terms.
 
@@ -36,6 +37,35 @@ def normal_kl(mean1: torch.Tensor, logvar1: torch.Tensor, mean2: torch.Tensor, l
 def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     """-log N(x; mean, exp logvar) per entry, nats (continuous decoder for t = 0)."""
     return 0.5 * (math.log(2 * math.pi) + logvar + (x - mean) ** 2 * torch.exp(-logvar))
+
+
+def discretized_gaussian_nll(x: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor, bin_width: float) -> torch.Tensor:
+    """-log P(bin of x) per entry, nats, under N(mean, exp logvar) (improved DDPM's decoder).
+
+    The bin is ``[x - w/2, x + w/2]`` for data normalised to [-1, 1], ``w = bin_width``;
+    a bin reaching past -1 (or +1) is open to -inf (+inf), so the edge values carry the
+    tail mass. P is a probability, so the NLL is >= 0; P is floored at 1e-12 (NLL at most
+    27.6 nats, improved DDPM's floor: below it float32 cannot resolve the difference of the
+    two CDFs, and the gradient of a far-off bin would be unbounded).
+    """
+    if not (math.isfinite(bin_width) and 0.0 < bin_width <= 2.0):
+        raise ValueError(f"discretized_gaussian_nll: bin_width = {bin_width} must be in (0, 2]")
+    half = 0.5 * bin_width
+    inv_std = torch.exp(-0.5 * logvar)
+    upper = (x + half - mean) * inv_std
+    lower = (x - half - mean) * inv_std
+    log_cdf_upper = torch.special.log_ndtr(upper)  # log P(X <= x + w/2)
+    log_sf_lower = torch.special.log_ndtr(-lower)  # log P(X >= x - w/2)
+    # centre bins: log(Phi(b) - Phi(a)) = log Phi(b) + log(1 - exp(log Phi(a) - log Phi(b))),
+    # in log space (float32 Phi underflows past 5.9 sigma) and on the side of the mean where
+    # the CDFs are small (right of it: the mirrored bin, Phi(-a) - Phi(-b))
+    right = (lower + upper) > 0
+    a = torch.where(right, -upper, lower)
+    b = torch.where(right, -lower, upper)
+    log_b = torch.special.log_ndtr(b)
+    log_mid = log_b + torch.log((-torch.expm1(torch.special.log_ndtr(a) - log_b)).clamp_min(1e-30))
+    log_p = torch.where(x - half <= -1.0, log_cdf_upper, torch.where(x + half >= 1.0, log_sf_lower, log_mid))
+    return -log_p.clamp(min=math.log(1e-12), max=0.0)
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -97,7 +127,10 @@ class GaussianDiffusion:
         raise ConfigError(f"prediction_type {kind!r}: expected 'epsilon', 'sample' or 'v'")
 
     def target(self, x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Regression target of the mean output: eps, x_0 or v = sqrt(ab) eps - sqrt(1 - ab) x_0."""
+        """Regression target of the mean output: eps, x_0 or v = sqrt(ab) eps - sqrt(1 - ab) x_0.
+
+        ``noise`` is the clean eps: with input perturbation the target stays the one of the
+        unperturbed x_t (see :attr:`DiffusionConfig.input_perturbation`)."""
         kind = self.cfg.prediction_type
         if kind == "epsilon":
             return noise
@@ -125,6 +158,17 @@ class GaussianDiffusion:
         return mean, logvar, x0
 
     # ---- training -------------------------------------------------------------------
+    def decoder_nll(self, x0: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+        """-log p(x_0 | x_1) per entry, nats, by ``cfg.t0_term`` (``"gaussian"``: the
+        continuous density, may be negative; ``"discretized"``: a bin probability, >= 0)."""
+        if self.cfg.t0_term == "discretized":
+            return discretized_gaussian_nll(x0, mean, logvar, self.cfg.t0_bin_width)
+        if self.cfg.t0_term == "gaussian":
+            return gaussian_nll(x0, mean, logvar)
+        from s2r.core.errors import ConfigError
+
+        raise ConfigError(f"t0_term {self.cfg.t0_term!r}: expected 'gaussian' or 'discretized'")
+
     def training_losses(
         self,
         model_fn: ModelFn,
@@ -133,6 +177,7 @@ class GaussianDiffusion:
         noise: torch.Tensor,
         known_mask: torch.Tensor | None = None,
         entry_weights: torch.Tensor | None = None,
+        perturbation: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Per-sample losses (B,): ``loss`` (hybrid), ``mse`` (of the ``prediction_type``
         target: eps by default) and ``vb`` (bits per entry).
@@ -145,8 +190,17 @@ class GaussianDiffusion:
             known_mask: (B or 1, T, C or 1) True where x0 is observed (inpainted, not scored).
             entry_weights: (C,) weights of the entries in ``mse`` (a weighted mean over
                 entries and steps); None = all equal. ``vb`` stays unweighted.
+            perturbation: xi ~ N(0, I) like ``x0`` for input perturbation; used only when
+                ``cfg.input_perturbation`` > 0 (then required): x_t is built from
+                ``noise + input_perturbation * xi``, the target from ``noise`` alone.
         """
-        x_t = self.q_sample(x0, t, noise)
+        gamma = self.cfg.input_perturbation
+        if gamma > 0:
+            if perturbation is None:
+                raise ValueError("training_losses: input_perturbation > 0 needs the perturbation tensor xi")
+            x_t = self.q_sample(x0, t, noise + gamma * perturbation)
+        else:
+            x_t = self.q_sample(x0, t, noise)
         if known_mask is not None:
             x_t = torch.where(known_mask, x0, x_t)
         score_mask = None if known_mask is None else ~known_mask
@@ -159,7 +213,7 @@ class GaussianDiffusion:
             mean_q, logvar_q = self.q_posterior(x0, x_t, t)
             mean_p, logvar_p, _ = self.p_mean_variance(self.schedule, eps.detach(), v, x_t, t, clip=False)
             kl = normal_kl(mean_q, logvar_q, mean_p, logvar_p) / LN2
-            nll = gaussian_nll(x0, mean_p, logvar_p) / LN2
+            nll = self.decoder_nll(x0, mean_p, logvar_p) / LN2
             first = (t == 0).reshape(-1, *([1] * (x0.ndim - 1)))
             vb = _masked_mean(torch.where(first, nll, kl), score_mask)
             terms["vb"] = vb

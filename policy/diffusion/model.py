@@ -70,18 +70,21 @@ class DiffusionPolicyModel(nn.Module):
         t: torch.Tensor,
         noise: torch.Tensor,
         valid: torch.Tensor | None = None,
+        perturbation: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Per-sample losses (B,) on one normalised batch.
 
         Returns ``loss`` (diffusion hybrid loss), ``mse``, ``vb`` and, for ``ours``, ``inv``.
-        ``noise`` must have the shape of the diffused sequence (states or actions).
+        ``noise`` (and ``perturbation``, the input-perturbation xi, needed only when
+        ``diffusion.input_perturbation`` > 0) must have the shape of the diffused sequence.
         """
         cfg = self.cfg
         obs = states[:, : cfg.T_s]
         x0 = states if cfg.uses_states else actions
         cond = self._cond(obs)
         terms = self.diffusion.training_losses(
-            lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0]), self.entry_weights
+            lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0]), self.entry_weights,
+            perturbation,
         )
         if self.inverse is not None:
             terms["inv"] = self.inverse.sequence_loss(states, actions, valid)

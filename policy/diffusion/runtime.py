@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from policy.diffusion.checkpoint import load_checkpoint
-from policy.diffusion.config import PolicyConfig, policy_config_from_dict
+from policy.diffusion.config import PolicyConfig, policy_config_from_dict, with_sampling
 from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
 from s2r.core.errors import ConfigError
@@ -140,9 +140,18 @@ class DiffusionPolicy:
         return acts[0].numpy()
 
 
-def model_from_checkpoint(data: dict[str, Any], weights: str = "ema") -> tuple[DiffusionPolicyModel, Normalizer, Normalizer]:
-    """Build the model of a loaded checkpoint with its ``"ema"`` (default) or raw ``"model"`` weights."""
+def model_from_checkpoint(
+    data: dict[str, Any], weights: str = "ema", diffusion: dict[str, Any] | None = None
+) -> tuple[DiffusionPolicyModel, Normalizer, Normalizer]:
+    """Build the model of a loaded checkpoint with its ``"ema"`` (default) or raw ``"model"`` weights.
+
+    ``diffusion``: inference overrides of its :class:`DiffusionConfig` (keywords of
+    :func:`policy.diffusion.config.with_sampling`: ``sampler``, ``num_steps``,
+    ``temperature``, ``eta``; validated, :class:`ConfigError` when out of range).
+    A config written before a field existed gets that field's default (today's behaviour)."""
     cfg = policy_config_from_dict(data["policy_config"])
+    if diffusion:
+        cfg.diffusion = with_sampling(cfg.diffusion, **diffusion)
     model = DiffusionPolicyModel(cfg)
     state = data["ema"]["model"] if weights == "ema" else data["model"]
     try:
@@ -163,8 +172,9 @@ def load_policy_from_checkpoint(path: str | Path, **overrides: Any) -> Diffusion
     """A ready :class:`DiffusionPolicy` from a checkpoint file (EMA weights).
 
     ``overrides``: ``readout``, ``sampler``, ``num_steps``, ``temperature``, ``seed``,
-    ``action_steps``.
+    ``action_steps``, ``diffusion`` (a dict of :func:`policy.diffusion.config.with_sampling`
+    keywords that replaces the checkpoint's sampling settings, ``eta`` included).
     """
     data = load_checkpoint(path)
-    model, sn, an = model_from_checkpoint(data)
+    model, sn, an = model_from_checkpoint(data, diffusion=overrides.pop("diffusion", None))
     return DiffusionPolicy(model, sn, an, **overrides)

@@ -27,9 +27,11 @@ from policy.diffusion.checkpoint import check_fingerprint, load_checkpoint, save
 from policy.diffusion.config import (
     PolicyConfig,
     TrainConfig,
+    lookup,
     policy_config_from_dict,
     to_dict,
     train_config_from_dict,
+    with_overrides,
 )
 from policy.diffusion.dataset import Demonstrations, WindowSampler, load_demonstrations
 from policy.diffusion.ema import EMA
@@ -60,6 +62,7 @@ class Trainer:
         normalizers: tuple[Normalizer, Normalizer] | None = None,
     ) -> None:
         policy_cfg.validate()
+        train_cfg.validate()
         if demos.states.shape[1] != policy_cfg.state_dim or demos.actions.shape[1] != policy_cfg.action_dim:
             raise ConfigError(
                 f"demonstrations {demos.source}: states {demos.states.shape[1]}-D / actions "
@@ -69,8 +72,9 @@ class Trainer:
         self.out_dir = Path(out_dir)
         torch.manual_seed(train_cfg.seed)
         self.model = DiffusionPolicyModel(policy_cfg)
-        self.ema = EMA(self.model, train_cfg.ema_max_decay)
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
+        self.ema = EMA(self.model, train_cfg.ema_max_decay, train_cfg.ema_power)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay,
+                                     betas=tuple(train_cfg.adam_betas))
         self.tsampler = make_timestep_sampler(policy_cfg.diffusion.timestep_sampler, self.model.diffusion.num_timesteps)
         self.windows = WindowSampler(demos, policy_cfg.T_p, policy_cfg.T_s, policy_cfg.T_a, train_cfg.augment)
         self.gen = torch.Generator().manual_seed(train_cfg.seed)
@@ -91,8 +95,10 @@ class Trainer:
         t, w = self.tsampler.sample(cfg.batch_size, self.gen)
         x = Sn if self.pcfg.uses_states else An
         noise = torch.randn(x.shape, generator=self.gen)
+        # input-perturbation xi: drawn only when on, so runs without it keep their random stream
+        xi = torch.randn(x.shape, generator=self.gen) if self.pcfg.diffusion.input_perturbation > 0 else None
         self.model.train()
-        terms = self.model.compute_losses(Sn, An, t, noise, V)
+        terms = self.model.compute_losses(Sn, An, t, noise, V, xi)
         loss = self.model.total_loss(terms, w)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -243,8 +249,13 @@ def make_periodic_evaluator(cfg: TrainConfig) -> Evaluator | None:
     return _eval
 
 
-#: Policy settings that only shape the loss: a resumed run may change them.
-RESUMABLE_POLICY_KEYS: tuple[str, ...] = ("pusher_loss_weight",)
+#: Policy settings that only shape the loss or set the default sampling: a resumed run may
+#: change them (``"sub.field"`` = a field of a nested config).
+RESUMABLE_POLICY_KEYS: tuple[str, ...] = (
+    "pusher_loss_weight", "diffusion.input_perturbation", "diffusion.vlb_weight", "diffusion.t0_term",
+    "diffusion.t0_bin_width", "diffusion.sampler", "diffusion.num_inference_steps",
+    "diffusion.init_noise_temperature", "diffusion.ddim_eta",
+)
 #: Training settings a ``--resume`` may change (bookkeeping only; ``steps`` and
 #: ``batch_size`` are arguments of their own). Others must match the checkpoint.
 RESUMABLE_TRAIN_KEYS: tuple[str, ...] = (
@@ -268,6 +279,8 @@ def train(
 ) -> Trainer:
     """Train (or resume) one variant on a demonstration file; returns the finished trainer.
 
+    ``policy_overrides`` keys are PolicyConfig fields or ``"sub.field"`` (e.g.
+    ``"diffusion.input_perturbation"``: one field of a nested config).
     ``out_dir/last.pt`` holds the full state; with ``resume`` it is loaded (its configs win,
     except ``steps`` / ``batch_size``, the training-only policy settings
     :data:`RESUMABLE_POLICY_KEYS` and the bookkeeping settings :data:`RESUMABLE_TRAIN_KEYS`
@@ -291,14 +304,14 @@ def train(
             raise ConfigError(f"{last}: trained variant {pcfg.variant!r}, --variant says {variant!r}")
         tcfg = train_config_from_dict(ckpt["train_config"])
         over = dict(policy_overrides or {})
-        saved, asked = to_dict(pcfg), to_dict(replace(pcfg, **over))
-        fixed = sorted(k for k in over if k not in RESUMABLE_POLICY_KEYS and asked[k] != saved[k])
+        saved, asked = to_dict(pcfg), to_dict(with_overrides(pcfg, over))
+        fixed = sorted(k for k in over if k not in RESUMABLE_POLICY_KEYS and lookup(asked, k) != lookup(saved, k))
         if fixed:
             raise ConfigError(
                 f"{last}: --resume keeps the network of the checkpoint; {', '.join(fixed)} cannot change "
                 f"(only {', '.join(RESUMABLE_POLICY_KEYS)} can)"
             )
-        pcfg = replace(pcfg, **over)
+        pcfg = with_overrides(pcfg, over)
         pcfg.validate()
         t_over = dict(train_overrides or {})
         t_saved = to_dict(tcfg)
@@ -313,7 +326,7 @@ def train(
     else:
         if not resume and last.is_file():
             raise ConfigError(f"{last} exists: pass --resume to continue it, or choose another --out folder")
-        pcfg = replace(PolicyConfig(variant=variant), **(policy_overrides or {}))
+        pcfg = with_overrides(PolicyConfig(variant=variant), policy_overrides or {})
         tcfg = replace(TrainConfig(), **(train_overrides or {}))
     if steps is not None:
         tcfg.steps = int(steps)

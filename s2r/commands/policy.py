@@ -1,13 +1,16 @@
-"""``s2r policy``: train and evaluate the Push-L diffusion policies (ours, ours-no-inv, dp)."""
+"""``s2r policy``: train, evaluate, select and export the Push-L diffusion policies (ours, ours-no-inv, dp)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
+from policy.diffusion.config import SAMPLERS, T0_TERMS
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
+from s2r.core.errors import S2RError
 
 DEFAULT_SEEDS = "100000-100049"
 
@@ -40,6 +43,27 @@ def register(subparsers: Any) -> None:
                         "(the swapped tiling; windows near a wall are left as they are) (new runs only; default none)")
     p.add_argument("--minutes", type=at.positive_float("minutes"), default=None,
                    help="stop this run after M minutes of wall time (last.pt written; --resume continues)")
+    p.add_argument("--input-perturbation", type=at.float_in(0.0, 1.0), default=None,
+                   help="gamma of input perturbation: x_t from eps + gamma * xi, target from the clean eps "
+                        "(default 0 = off; the authors' 0.1); may change on --resume")
+    p.add_argument("--vlb-weight", type=at.nonneg_float(), default=None,
+                   help="lambda of L_simple + lambda * T * L_vlb (default 0.001, T = 100: 0.1 in all); "
+                        "may change on --resume")
+    p.add_argument("--t0-term", choices=list(T0_TERMS), default=None,
+                   help="t = 0 decoder likelihood of L_vlb: gaussian (continuous, can be negative; default) or "
+                        "discretized (bins of --t0-bin-width, >= 0); may change on --resume")
+    p.add_argument("--t0-bin-width", type=at.float_in(0.0, 2.0, lo_open=True), default=None,
+                   help="bin width of the discretized t = 0 term, normalised units (default 2/255)")
+    p.add_argument("--timestep-sampler", choices=["loss-aware", "uniform"], default=None,
+                   help="training timestep law (default loss-aware) (new runs only)")
+    p.add_argument("--ema-power", type=at.nonneg_float(), default=None,
+                   help="EMA warm-up decay = min(cap, 1 - (1 + n)^-power) (Diffusion Policy: 0.75); "
+                        "default 0 = min(cap, (1 + n) / (10 + n)) (new runs only)")
+    p.add_argument("--ema-max-decay", type=at.float_in(0.0, 1.0, hi_open=True), default=None,
+                   help="EMA decay cap (default 0.999; Diffusion Policy 0.9999) (new runs only)")
+    p.add_argument("--adam-betas", type=_betas, default=None,
+                   help="AdamW beta1,beta2 in [0, 1) (default 0.9,0.999; the authors' 0.95,0.999) (new runs only)")
+    _add_sampling_args(p, "the checkpoint's default sampling (periodic checks and `eval` use it); may change on --resume")
     p.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="Closed-loop success on Push-L test seeds.")
@@ -50,18 +74,56 @@ def register(subparsers: Any) -> None:
     e.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
     e.add_argument("--readout", choices=["inverse", "pusher", "action"], default=None,
                    help="action read-out (default: the variant's; 'pusher' on an ours checkpoint = ours-no-inv ablation)")
-    e.add_argument("--sampler", choices=["ddim", "ddpm"], default=None)
-    e.add_argument("--denoise-steps", type=at.positive_int(), default=None, help="denoising steps (default: checkpoint config)")
-    e.add_argument("--temperature", type=at.nonneg_float(), default=None, help="initial-noise temperature")
+    _add_sampling_args(e, "overrides the checkpoint's; no retraining")
     e.add_argument("--action-steps", type=at.positive_int(), default=None,
                    help="actions executed per plan (default: the checkpoint's T_a, 4)")
     e.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     e.set_defaults(func=_eval)
 
+    c = sub.add_parser("select", help="Pick a run's best EMA snapshot by closed-loop rollouts on validation seeds.")
+    c.add_argument("--run", required=True, help="a `policy train --out` folder (its ema_<step>.pt and last.pt)")
+    c.add_argument("--seeds", required=True,
+                   help="validation seeds A-B or a comma list (the test seeds 100000-100049 are refused)")
+    c.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
+    c.add_argument("--workers", type=at.int_in(1, 256, "a number of processes"), default=1,
+                   help="candidates evaluated in parallel, one process each (default 1)")
+    c.add_argument("--out", type=at.output_file((".pt",), "checkpoint"), default=None,
+                   help="export the chosen snapshot here (slim, as `policy export`; written atomically)")
+    c.add_argument("--json", action="store_true", help="print every row and the choice as JSON on stdout")
+    _add_sampling_args(c, "overrides every candidate's (written into the exported file)")
+    c.set_defaults(func=_select)
+
     x = sub.add_parser("export", help="Write a slim copy of a checkpoint (EMA weights, config, normalisers).")
     x.add_argument("--checkpoint", required=True)
     x.add_argument("--out", required=True, type=at.output_file((".pt",), "checkpoint"))
     x.set_defaults(func=_export)
+
+
+def _betas(text: str) -> tuple[float, float]:
+    """``--adam-betas B1,B2``: two finite numbers in [0, 1)."""
+    b = at.float_list(2, "numbers in [0, 1)")(text)
+    if not all(0.0 <= v < 1.0 for v in b):
+        raise argparse.ArgumentTypeError(f"must be 2 comma-separated numbers in [0, 1), got {text!r}")
+    return (b[0], b[1])
+
+
+def _add_sampling_args(p: argparse.ArgumentParser, scope: str) -> None:
+    """The inference-sampling flags shared by train, eval and select (``scope`` ends each help)."""
+    p.add_argument("--sampler", choices=list(SAMPLERS), default=None,
+                   help=f"ddim (deterministic with --eta 0) or ddpm (stochastic, learned-range variance); {scope}")
+    p.add_argument("--inference-steps", "--denoise-steps", dest="inference_steps", type=at.positive_int(), default=None,
+                   help=f"denoising steps (respaced below the training T = 100); {scope}")
+    p.add_argument("--eta", type=at.float_in(0.0, 1.0), default=None,
+                   help=f"DDIM stochasticity in [0, 1] (0 deterministic; ddim only); {scope}")
+    p.add_argument("--temperature", type=at.nonneg_float(), default=None,
+                   help=f"initial-noise temperature, x_T = T * N(0, I); {scope}")
+
+
+def _sampling(args: argparse.Namespace) -> dict[str, Any]:
+    """The given sampling flags as :func:`policy.diffusion.config.with_sampling` keywords."""
+    kw = {"sampler": args.sampler, "num_steps": args.inference_steps, "temperature": args.temperature,
+          "eta": args.eta}
+    return {k: v for k, v in kw.items() if v is not None}
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -79,6 +141,18 @@ def _train(args: argparse.Namespace) -> int:
         p_over["unet"] = UNetConfig(down_dims=tuple(args.down_dims))
     if args.pusher_loss_weight is not None:
         p_over["pusher_loss_weight"] = args.pusher_loss_weight
+    for key, attr in (("input_perturbation", "input_perturbation"), ("vlb_weight", "vlb_weight"),
+                      ("t0_term", "t0_term"), ("t0_bin_width", "t0_bin_width"),
+                      ("timestep_sampler", "timestep_sampler"), ("sampler", "sampler"),
+                      ("num_inference_steps", "inference_steps"), ("init_noise_temperature", "temperature"),
+                      ("ddim_eta", "eta")):
+        if getattr(args, attr) is not None:
+            p_over[f"diffusion.{key}"] = getattr(args, attr)
+    if args.eta and (args.sampler or "ddim") != "ddim":
+        raise S2RError(f"--eta {args.eta:g} applies to --sampler ddim only")
+    for key in ("ema_power", "ema_max_decay", "adam_betas"):
+        if getattr(args, key) is not None:
+            t_over[key] = getattr(args, key)
     tr = train(args.data, args.variant, args.out, steps=args.steps, batch_size=args.batch, resume=args.resume,
                policy_overrides=p_over, train_overrides=t_over, max_minutes=args.minutes)
     print(f"trained {args.variant}: {tr.step} steps, {tr.train_seconds / 60:.1f} min; checkpoint {tr.out_dir / 'last.pt'}",
@@ -87,8 +161,6 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from policy.diffusion.evaluation import evaluate_with_latency
     from policy.diffusion.runtime import load_policy_from_checkpoint
     from policy.pushl.evaluate import parse_seed_range
@@ -100,20 +172,52 @@ def _eval(args: argparse.Namespace) -> int:
         seeds = seeds[: args.episodes]
     if args.checkpoint is None:
         args.checkpoint = str(FIXTURES / "policy" / "ours.pt")  # the shipped default, as `s2r run`
-    pol = load_policy_from_checkpoint(args.checkpoint, readout=args.readout, sampler=args.sampler,
-                                      num_steps=args.denoise_steps, temperature=args.temperature,
-                                      action_steps=args.action_steps)
+    pol = load_policy_from_checkpoint(args.checkpoint, readout=args.readout, action_steps=args.action_steps,
+                                      diffusion=_sampling(args))
     res = evaluate_with_latency(pol, seeds, max_steps=args.max_steps, progress=True)
     res["checkpoint"] = str(Path(args.checkpoint))
     res["variant"] = pol.cfg.variant
     res["readout"] = args.readout or pol.model.default_readout
     res["action_steps"] = pol.cfg.T_a
+    d = pol.cfg.diffusion
+    res["sampling"] = {"sampler": d.sampler, "inference_steps": d.num_inference_steps,
+                       "temperature": d.init_noise_temperature, "eta": d.ddim_eta}
     if args.json:
         print_json(res)
     else:
         print(f"{pol.name}: success {res['success_rate']:.3f} ({res['episodes']} episodes), "
               f"score {res['mean_score']:.3f}, inference {res['inference_ms_median']:.1f} ms median "
               f"({res['inference_ms_p95']:.1f} ms p95)")
+    return 0
+
+
+def _select(args: argparse.Namespace) -> int:
+    from policy.diffusion.checkpoint import load_checkpoint
+    from policy.diffusion.config import policy_config_from_dict, with_sampling
+    from policy.diffusion.selection import best_row, check_validation_seeds, evaluate_snapshots, export_selected, list_snapshots
+    from policy.pushl.evaluate import parse_seed_range
+    from s2r.argtypes import same_file
+
+    seeds = check_validation_seeds(parse_seed_range(args.seeds))
+    snaps = list_snapshots(args.run)
+    if args.out is not None and any(same_file(s.path, args.out) for s in snaps):
+        raise S2RError(f"--out {args.out} is one of the run's checkpoints; choose another output file")
+    diffusion = _sampling(args)
+    with_sampling(policy_config_from_dict(load_checkpoint(snaps[0].path)["policy_config"]).diffusion, **diffusion)
+    print(f"select: {len(snaps)} candidates x {len(seeds)} seeds ({args.max_steps} steps max)", file=sys.stderr)
+    rows = evaluate_snapshots(snaps, seeds, args.max_steps, {"diffusion": diffusion}, workers=args.workers)
+    best = best_row(rows)
+    out = export_selected(best, args.out, seeds, args.max_steps, diffusion, rows) if args.out else None
+    if args.json:
+        print_json({"rows": rows, "best": best, "out": str(out) if out else None, "seeds": [seeds[0], seeds[-1]],
+                    "episodes": len(seeds), "max_steps": args.max_steps, "sampling": diffusion})
+    else:
+        print(f"{'step':>8}  {'success':>7}  {'score':>6}  file")
+        for r in rows:
+            mark = "  <- best" if r is best else ""
+            print(f"{r['step']:>8}  {r['success_rate']:>7.3f}  {r['mean_score']:>6.3f}  {Path(r['path']).name}{mark}")
+        if out:
+            print(f"wrote {out} (step {best['step']})", file=sys.stderr)
     return 0
 
 

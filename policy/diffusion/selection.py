@@ -1,0 +1,173 @@
+"""Checkpoint selection by closed-loop rollouts: evaluate a run's EMA snapshots on
+validation seeds and keep the best (the authors keep checkpoints by rollouts too).
+
+Candidates are the ``ema_<step>.pt`` snapshots of a run folder and the EMA of its
+``last.pt`` (skipped when a snapshot of the same step exists: the same weights). Each is
+rolled out with :func:`policy.diffusion.evaluation.evaluate_with_latency` (the project's
+Push-L evaluator) on the same seeds; the best has the highest success rate, then the
+highest mean score, then the later step (a deterministic tie-break: the longer-trained
+weights). The test seeds (:data:`policy.pushl.evaluate.TEST_SEEDS`) are refused: choosing
+on them would leak the test set into the result.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from s2r.core.errors import S2RError
+
+SNAPSHOT_RE = re.compile(r"^ema_(\d+)\.pt$")
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One candidate: its training step and file (``last.pt`` or ``ema_<step>.pt``)."""
+
+    step: int
+    path: Path
+
+
+def check_validation_seeds(seeds: Sequence[int]) -> list[int]:
+    """``seeds`` as a list, or :class:`S2RError` if any is a test seed (100000-100049)."""
+    from policy.pushl.evaluate import TEST_SEEDS
+
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise S2RError("--seeds: no seeds given")
+    test = sorted(set(seeds) & set(TEST_SEEDS))
+    if test:
+        raise S2RError(
+            f"--seeds: {len(test)} of them ({test[0]}{'...' if len(test) > 1 else ''}) are test seeds "
+            f"({TEST_SEEDS[0]}-{TEST_SEEDS[-1]}); choosing a checkpoint on them leaks the test set into the "
+            "choice: use validation seeds (e.g. 5000-5019)"
+        )
+    return seeds
+
+
+def list_snapshots(run_dir: str | Path) -> list[Snapshot]:
+    """The run's candidates by step: every ``ema_<step>.pt`` and ``last.pt`` (its step read
+    from the file, dropped when a snapshot has the same step).
+
+    Raises:
+        S2RError: not a folder, or no candidate in it.
+    """
+    from policy.diffusion.checkpoint import load_checkpoint
+
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise S2RError(f"--run {run}: not a folder (expected a `s2r policy train --out` folder)")
+    snaps = {int(m.group(1)): run / f.name for f in run.iterdir() if (m := SNAPSHOT_RE.match(f.name)) and f.is_file()}
+    last = run / "last.pt"
+    if last.is_file():
+        step = int(load_checkpoint(last).get("step", -1))
+        snaps.setdefault(step, last)
+    if not snaps:
+        raise S2RError(f"--run {run}: no ema_<step>.pt or last.pt in it (nothing to select from)")
+    return [Snapshot(step, path) for step, path in sorted(snaps.items())]
+
+
+def evaluate_snapshot(snap: Snapshot, seeds: Sequence[int], max_steps: int, sampling: dict[str, Any],
+                      progress: bool = False) -> dict[str, Any]:
+    """Roll out one candidate's EMA weights on ``seeds`` (episodes of at most ``max_steps``
+    control steps); a row ``{step, path, success_rate, mean_score, episodes, mean_steps}``.
+
+    ``sampling``: keyword overrides of :func:`policy.diffusion.runtime.load_policy_from_checkpoint`
+    (``diffusion``: a dict for :func:`policy.diffusion.config.with_sampling`)."""
+    from policy.diffusion.evaluation import evaluate_with_latency
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    pol = load_policy_from_checkpoint(snap.path, **sampling)
+    res = evaluate_with_latency(pol, list(seeds), max_steps=max_steps, progress=progress)
+    return {
+        "step": snap.step,
+        "path": str(snap.path),
+        "success_rate": float(res["success_rate"]),
+        "mean_score": float(res["mean_score"]),
+        "episodes": int(res["episodes"]),
+        "mean_steps": float(res["mean_steps"]),
+    }
+
+
+def best_row(rows: Iterable[dict[str, Any]]) -> dict[str, Any]:
+    """The row with the highest success rate, then mean score, then step (later wins ties)."""
+    rows = list(rows)
+    if not rows:
+        raise ValueError("best_row: no rows")
+    return max(rows, key=lambda r: (r["success_rate"], r["mean_score"], r["step"]))
+
+
+def _pool_job(job: tuple[Snapshot, list[int], int, dict[str, Any]]) -> dict[str, Any]:
+    snap, seeds, max_steps, sampling = job
+    return evaluate_snapshot(snap, seeds, max_steps, sampling)
+
+
+def evaluate_snapshots(
+    snaps: Sequence[Snapshot],
+    seeds: Sequence[int],
+    max_steps: int = 500,
+    sampling: dict[str, Any] | None = None,
+    workers: int = 1,
+    progress: bool = True,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`evaluate_snapshot` for every candidate, in ``workers`` forked processes (one
+    candidate per task; each process single-threaded), rows sorted by step. A progress bar
+    counts candidates (with one worker each rollout shows its episode bar too)."""
+    if workers < 1:
+        raise S2RError(f"--workers must be >= 1, got {workers}")
+    sampling = dict(sampling or {})
+    seeds = list(seeds)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(snaps), desc="select", unit="ckpt", file=sys.stderr, dynamic_ncols=True)
+    rows: list[dict[str, Any]] = []
+
+    def done(row: dict[str, Any]) -> None:
+        rows.append(row)
+        if on_row is not None:
+            on_row(row)
+        if bar is not None:
+            best = best_row(rows)
+            bar.update(1)
+            bar.set_postfix(best=f"step {best['step']} {best['success_rate']:.2f}/{best['mean_score']:.3f}")
+
+    try:
+        if workers == 1 or len(snaps) == 1:
+            for s in snaps:
+                done(evaluate_snapshot(s, seeds, max_steps, sampling, progress=progress))
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("fork").Pool(min(workers, len(snaps))) as pool:
+                for row in pool.imap_unordered(_pool_job, [(s, seeds, max_steps, sampling) for s in snaps]):
+                    done(row)
+    finally:
+        if bar is not None:
+            bar.close()
+    return sorted(rows, key=lambda r: r["step"])
+
+
+def export_selected(row: dict[str, Any], out: str | Path, seeds: Sequence[int], max_steps: int,
+                    diffusion: dict[str, Any] | None = None, rows: Sequence[dict[str, Any]] = ()) -> Path:
+    """Export the chosen candidate to ``out`` (atomically, as ``s2r policy export``) with a
+    ``selection`` record (seeds, step limit, the table); sampling overrides used for the
+    choice (``diffusion``, :func:`policy.diffusion.config.with_sampling` keywords) are
+    written into its policy config, so the exported file samples as it was judged."""
+    from policy.diffusion.checkpoint import export_checkpoint, load_checkpoint
+    from policy.diffusion.config import policy_config_from_dict, to_dict, with_sampling
+
+    extra: dict[str, Any] = {
+        "selection": {"seeds": [int(s) for s in seeds], "max_steps": int(max_steps), "step": int(row["step"]),
+                      "sampling": dict(diffusion or {}), "rows": [dict(r) for r in rows]},
+    }
+    if diffusion:
+        pcfg = policy_config_from_dict(load_checkpoint(row["path"])["policy_config"])
+        pcfg.diffusion = with_sampling(pcfg.diffusion, **diffusion)
+        extra["policy_config"] = to_dict(pcfg)
+    return export_checkpoint(row["path"], out, extra=extra)
