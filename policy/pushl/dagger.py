@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from policy.diffusion.dataset import window_indices
 from policy.pushl.env import PushLEnv
-from policy.pushl.evaluate import TEST_SEEDS, run_episode
+from policy.pushl.evaluate import refuse_test_seeds, run_episode
 from policy.pushl.policy import Policy, load_expert
 from policy.pushl.task import reset_state
 from s2r.core.errors import S2RError
@@ -36,11 +36,7 @@ from s2r.core.errors import S2RError
 def check_training_seeds(seeds: Sequence[int]) -> None:
     """Raise :class:`S2RError` if any seed is a test seed (100000..100049): those are for
     evaluation only, never for training data."""
-    bad = sorted(set(int(s) for s in seeds) & set(TEST_SEEDS))
-    if bad:
-        shown = f"{bad[0]}-{bad[-1]}" if len(bad) > 1 else str(bad[0])
-        raise S2RError(f"--seeds includes {len(bad)} test seed(s) ({shown}): seeds {TEST_SEEDS[0]}-{TEST_SEEDS[-1]} "
-                       "are for evaluation only, never for training data; choose others (e.g. 6000-6099)")
+    refuse_test_seeds(seeds, "training data", "others (e.g. 6000-6099)")
 
 
 def expert_continuation(env: PushLEnv, expert: Policy, n: int) -> tuple[NDArray[np.float32], NDArray[np.float64]]:

@@ -30,6 +30,21 @@ TEST_SEEDS: tuple[int, ...] = tuple(range(100000, 100050))
 DEFAULT_MAX_STEPS = 500
 
 
+def refuse_test_seeds(seeds, use: str, instead: str) -> list[int]:
+    """``seeds`` as a list of ints, or :class:`S2RError` naming the test seeds among them
+    (:data:`TEST_SEEDS` are for the final evaluation only). ``use``: what the seeds were
+    meant for (e.g. "training data"); ``instead``: the seeds to suggest."""
+    out = [int(s) for s in seeds]
+    if not out:
+        raise S2RError("--seeds: no seeds given")
+    bad = sorted(set(out) & set(TEST_SEEDS))
+    if bad:
+        shown = f"{bad[0]}-{bad[-1]}" if len(bad) > 1 else str(bad[0])
+        raise S2RError(f"--seeds includes {len(bad)} test seed(s) ({shown}): seeds {TEST_SEEDS[0]}-{TEST_SEEDS[-1]} "
+                       f"are for the final evaluation only, never for {use}; use {instead}")
+    return out
+
+
 @dataclass
 class EpisodeResult:
     """One episode. ``states`` (T+1, 8) starts with the settled initial state;
