@@ -129,6 +129,22 @@ def test_sampler_serves_collected_windows_as_stored(setup):
             assert torch.equal(St[i], torch.as_tensor(c.states[i]))
 
 
+def test_extra_fraction_sets_the_share_of_collected_windows(setup):
+    d = load_demonstrations(setup["demos"])
+    c = load_collected(setup["collected"])
+    n_all = WindowSampler(d, T_p=8, T_s=2, T_a=4, extra=[c])
+    g = torch.Generator().manual_seed(0)
+    uniform = n_all.source_of(n_all.sample_indexed(20000, g)[0].numpy()).mean()
+    assert abs(uniform - len(c) / len(n_all)) < 0.02  # by window count
+    half = WindowSampler(d, T_p=8, T_s=2, T_a=4, extra=[c], extra_fraction=0.5)
+    which = half.sample_indexed(20000, torch.Generator().manual_seed(0))[0].numpy()
+    assert abs(half.source_of(which).mean() - 0.5) < 0.02
+    assert which.min() >= 0 and which.max() < len(half)
+    with pytest.raises(ConfigError, match="extra_fraction"):
+        from policy.diffusion.config import TrainConfig
+        TrainConfig(extra_fraction=1.0).validate()
+
+
 def test_training_on_both_sources_and_fine_tuning(setup, tmp_path):
     kw = dict(batch_size=16, train_overrides=FAST, evaluator=None, progress=False)
     c = load_collected(setup["collected"])

@@ -298,6 +298,10 @@ class TrainConfig:
         augment: ``"none"`` or ``"rot180"`` (training windows turned by pi about the goal
             rectangle's centre with probability 1/2, where the turned copy stays inside the
             arena; see :class:`policy.diffusion.dataset.WindowSampler`).
+        extra_fraction: share of each batch drawn from the collected (DAgger) windows of
+            ``--extra-data`` (0 = uniform over all windows, so a source weighs by its window
+            count; a rollout of L steps gives only ~L / T_a windows against ~L of a
+            demonstration). Must lie in [0, 1).
     """
 
     steps: int = 20000
@@ -319,6 +323,7 @@ class TrainConfig:
     seed: int = 0
     num_threads: int = 1
     augment: str = "none"
+    extra_fraction: float = 0.0
 
     def validate(self) -> None:
         """Raise :class:`s2r.core.errors.ConfigError` if the EMA or AdamW settings are out of range."""
@@ -327,6 +332,8 @@ class TrainConfig:
         def ok(v: Any, lo: float, hi: float) -> bool:
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v < hi
 
+        if not ok(self.extra_fraction, 0.0, 1.0):
+            raise ConfigError(f"extra_fraction = {self.extra_fraction!r}: expected a number in [0, 1)")
         if not ok(self.ema_max_decay, 0.0, 1.0):
             raise ConfigError(f"ema_max_decay = {self.ema_max_decay!r}: expected a number in [0, 1)")
         if not ok(self.ema_power, 0.0, math.inf):

@@ -190,12 +190,14 @@ class WindowSampler:
     """
 
     def __init__(self, demos: Demonstrations, T_p: int, T_s: int, T_a: int, augment: str = "none",
-                 arena: tuple[float, float] = (ARENA_LO, ARENA_HI), extra: Sequence[Any] = ()) -> None:
+                 arena: tuple[float, float] = (ARENA_LO, ARENA_HI), extra: Sequence[Any] = (),
+                 extra_fraction: float = 0.0) -> None:
         if augment not in AUGMENTATIONS:
             raise ConfigError(f"augment = {augment!r}: expected one of {', '.join(AUGMENTATIONS)}")
         self.demos = demos
         self.T_p = T_p
         self.augment = augment
+        self.extra_fraction = float(extra_fraction)
         starts, lo, hi = [], [], []
         for s0, e0 in zip(demos.episode_starts, demos.episode_ends):
             st = window_starts(int(e0 - s0), T_p, T_s, T_a)
@@ -307,9 +309,17 @@ class WindowSampler:
 
     def sample_indexed(self, batch: int, generator: torch.Generator
                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(which (B,), states, actions, valid): uniform over all windows, each turned with
-        probability 1/2 when augmenting (where turnable)."""
-        which = torch.randint(len(self), (batch,), generator=generator)
+        """(which (B,), states, actions, valid): uniform over all windows (with
+        ``extra_fraction`` > 0 and collected windows: each item from the collected ones with
+        that probability, else from the demonstrations'), each turned with probability 1/2
+        when augmenting (where turnable)."""
+        n_extra = len(self) - self.n_demo
+        if self.extra_fraction > 0 and n_extra > 0:
+            from_extra = torch.rand(batch, generator=generator) < self.extra_fraction
+            which = torch.where(from_extra, self.n_demo + torch.randint(n_extra, (batch,), generator=generator),
+                                torch.randint(self.n_demo, (batch,), generator=generator))
+        else:
+            which = torch.randint(len(self), (batch,), generator=generator)
         if self.augment == "none":
             return (which, *self.get(which))
         return (which, *self.get(which, torch.rand(batch, generator=generator) < 0.5))

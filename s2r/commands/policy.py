@@ -49,6 +49,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--augment", choices=["none", "rot180"], default=None,
                    help="rot180: also train on windows turned by pi about the goal rectangle's centre "
                         "(the swapped tiling; windows near a wall are left as they are) (new runs only; default none)")
+    p.add_argument("--extra-fraction", type=at.float_in(0.0, 1.0, hi_open=True), default=None,
+                   help="share of each batch drawn from the --extra-data windows (default 0 = uniform over all "
+                        "windows, each source by its window count)")
     p.add_argument("--minutes", type=at.positive_float("minutes"), default=None,
                    help="stop this run after M minutes of wall time (last.pt written; --resume continues)")
     p.add_argument("--input-perturbation", type=at.float_in(0.0, 1.0), default=None,
@@ -157,7 +160,7 @@ def _train(args: argparse.Namespace) -> int:
     t_over: dict[str, Any] = {}
     for key, attr in (("lr", "lr"), ("num_threads", "threads"), ("checkpoint_every", "checkpoint_every"),
                       ("eval_every", "eval_every"), ("eval_episodes", "eval_episodes"), ("seed", "seed"),
-                      ("augment", "augment")):
+                      ("augment", "augment"), ("extra_fraction", "extra_fraction")):
         if getattr(args, attr) is not None:
             t_over[key] = getattr(args, attr)
     p_over: dict[str, Any] = {}
