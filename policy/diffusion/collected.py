@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from policy.diffusion.dataset import arrays_fingerprint
+from policy.diffusion.dataset import arrays_fingerprint, open_hdf5
 from s2r.core.errors import ConfigError
 
 FORMAT = "s2r.dagger"
@@ -126,15 +126,9 @@ def load_collected(path: str | Path, T_p: int | None = None, T_s: int | None = N
     Raises:
         ConfigError: missing, unreadable, not an ``s2r.dagger`` file, bad shapes, NaN.
     """
-    import h5py
 
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"collected windows {path}: no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise ConfigError(f"collected windows {path}: not a readable HDF5 file ({exc})") from exc
+    f = open_hdf5(path, "collected windows")
     with f:
         if f.attrs.get("format") != FORMAT or "dagger/windows" not in f:
             hint = " (a demonstrations file? pass it as --data)" if "data" in f else ""

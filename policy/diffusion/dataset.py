@@ -67,21 +67,27 @@ def arrays_fingerprint(items: list[tuple[str, np.ndarray]]) -> str:
     return "sha256:" + h.hexdigest()
 
 
+def open_hdf5(path: Path, what: str):
+    """``h5py.File(path, "r")``, or :class:`ConfigError` naming ``what`` and ``path`` when the
+    file is missing or not a readable HDF5 file."""
+    import h5py
+
+    if not path.is_file():
+        raise ConfigError(f"{what} {path}: no such file")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise ConfigError(f"{what} {path}: not a readable HDF5 file ({exc})") from exc
+
+
 def load_demonstrations(path: str | Path) -> Demonstrations:
     """Read every ``/data/demo_<i>`` of ``path`` (sorted by i).
 
     Raises:
         ConfigError: the file is missing, unreadable or lacks the expected datasets.
     """
-    import h5py
-
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"demonstrations {path}: no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise ConfigError(f"demonstrations {path}: not a readable HDF5 file ({exc})") from exc
+    f = open_hdf5(path, "demonstrations")
     states, actions, ends, fp_items = [], [], [], []
     with f:
         if "data" not in f:
