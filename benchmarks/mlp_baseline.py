@@ -1,7 +1,7 @@
-"""Diagnostic baseline: can a plain MLP imitate the demonstrations? (behaviour cloning)
+"""Diagnostic baselines: can a plain MLP or a nearest neighbour imitate the demonstrations?
 
     python benchmarks/mlp_baseline.py --demos fixtures/demos/pushl_expert_200.hdf5
-        [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
+        [--model mlp|nn] [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
         [--workers 2] [--json]
 
 An MLP (3 x 512, SiLU) maps the last two observations (s_{t-1}, s_t: 30 numbers each,
@@ -10,7 +10,10 @@ pusher position; trained with Adam on the mean squared error (normalised), one t
 thread, for ``--minutes``. Reported: the first-target error (median, sim units) on the
 training windows and on the held-out demonstrations, then the closed loop on ``--seeds``
 (4 targets executed per call, T_a = 4, 500 steps). Not a shipped policy: a measure of how
-learnable the demonstrations are, beside the same-data diffusion policies. The default
+learnable the demonstrations are, beside the same-data diffusion policies. ``--model nn``
+replaces the MLP by the nearest training input's targets (normalised inputs, a k-d tree):
+it fits the training windows exactly, so its closed loop measures how far the demonstrated
+states cover the states the learner reaches. The default
 seeds are outside the demonstrations' (1000 upwards) and the test seeds (100000-100049).
 """
 
@@ -73,6 +76,47 @@ class MLPPolicy:
         return y.reshape(K, 2) + o[28:30]
 
 
+class NearestNeighbour:
+    """The targets of the nearest training input (Euclidean, normalised inputs): a lookup
+    table of the demonstrations, the simplest learner that fits them exactly."""
+
+    def __init__(self, xt, yt) -> None:
+        from scipy.spatial import cKDTree
+
+        self.tree, self.y = cKDTree(xt.numpy()), yt
+
+    def __call__(self, x):
+        return self.y[self.tree.query(x.numpy(), k=1)[1]]
+
+    def eval(self):
+        return self
+
+
+def train_mlp(xt, yt, minutes: float):
+    """(net, steps): the 3 x 512 SiLU MLP trained with Adam on the MSE for ``minutes``."""
+    import torch
+    from tqdm import tqdm
+
+    net = torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
+                              torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    t0, steps = time.time(), 0
+    bar = tqdm(total=int(minutes * 60), desc="mlp train", unit="s", dynamic_ncols=True)
+    while time.time() - t0 < minutes * 60:
+        idx = torch.randint(0, len(xt), (256,))
+        loss = torch.nn.functional.mse_loss(net(xt[idx]), yt[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        steps += 1
+        if steps % 200 == 0:
+            bar.n = int(time.time() - t0)
+            bar.set_postfix(loss=f"{loss.item():.4f}", steps=steps)
+            bar.refresh()
+    bar.close()
+    return net.eval(), steps
+
+
 def _episode(args):
     seed, state = args
     import torch
@@ -94,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_200.hdf5")
     ap.add_argument("--heldout", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5")
+    ap.add_argument("--model", choices=["mlp", "nn"], default="mlp",
+                    help="mlp (trained for --minutes) or nn: the nearest training input's targets (no training)")
     ap.add_argument("--minutes", type=float, default=5.0)
     ap.add_argument("--seeds", default="5000-5019")
     ap.add_argument("--workers", type=int, default=2)
@@ -115,24 +161,11 @@ def main(argv: list[str] | None = None) -> int:
     my, sy = Y.mean(0), Y.std(0) + 1e-6
     xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
     yt = torch.as_tensor((Y - my) / sy, dtype=torch.float32)
-    net = torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
-                              torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    t0, steps = time.time(), 0
-    bar = tqdm(total=int(args.minutes * 60), desc="mlp train", unit="s", dynamic_ncols=True)
-    while time.time() - t0 < args.minutes * 60:
-        idx = torch.randint(0, len(xt), (256,))
-        loss = torch.nn.functional.mse_loss(net(xt[idx]), yt[idx])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        steps += 1
-        if steps % 200 == 0:
-            bar.n = int(time.time() - t0)
-            bar.set_postfix(loss=f"{loss.item():.4f}", steps=steps)
-            bar.refresh()
-    bar.close()
-    net.eval()
+    steps = 0
+    if args.model == "nn":
+        net = NearestNeighbour(xt, yt)
+    else:
+        net, steps = train_mlp(xt, yt, args.minutes)
 
     def first_err(Xa, Ya):
         with torch.no_grad():
@@ -143,12 +176,13 @@ def main(argv: list[str] | None = None) -> int:
 
     state = (net, (mx, sx, my, sy))
     with mp.get_context("fork").Pool(args.workers) as pool:
-        res = list(tqdm(pool.imap(_episode, [(s, state) for s in seeds]), total=len(seeds), desc="mlp closed loop",
+        res = list(tqdm(pool.imap(_episode, [(s, state) for s in seeds]), total=len(seeds), desc=f"{args.model} closed loop",
                         unit="ep", dynamic_ncols=True))
     out = {
         "demos": str(args.demos),
         "train_windows": len(X),
-        "train_minutes": args.minutes,
+        "model": args.model,
+        "train_minutes": args.minutes if args.model == "mlp" else 0.0,
         "train_steps": steps,
         "first_target_error_train": first_err(X, Y),
         "first_target_error_heldout": first_err(Xh, Yh),
@@ -158,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         "episodes_block_left_arena": int(sum(r["left_arena"] for r in res)),
     }
     print(json.dumps(out, indent=1) if args.json else
-          f"MLP on {args.demos.name}: first-target error {out['first_target_error_train']:.1f} train / "
+          f"{args.model.upper()} on {args.demos.name}: first-target error {out['first_target_error_train']:.1f} train / "
           f"{out['first_target_error_heldout']:.1f} held-out (sim units); closed loop {out['success_rate']:.2f} "
           f"success, score {out['mean_score']:.3f} on seeds {args.seeds}")
     return 0
