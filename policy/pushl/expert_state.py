@@ -92,7 +92,6 @@ class StateExpertConfig(ExpertConfig):
     stage_range: float = 90.0  # the staging pose may lie this much further out (sim units)
     restage_steps: tuple[float, ...] = (30.0, 60.0, 90.0)  # fall-back minimum staging distances (+)
     backoff: float = 30.0  # recovery step away from the blocks (sim units)
-    wall_first: float = 0.0  # phase 2: a second block within escape_wall_dist of a wall that must turn more than this (rad) is drawn off first (0 = off)
     replan_every: int | None = 4  # act: re-plan from the state after this many targets
 
 
@@ -292,16 +291,6 @@ class StateExpert(ExpertPolicy):
             phases.append(2)  # nothing improves the first block's fine placement: go on
         if self.phase == 3:
             phases.append(2)  # the insertion is stuck: align again (further out)
-        if self.cfg.wall_first and self.phase == 2 and self._wall_distance(s, poses) < self.cfg.escape_wall_dist:
-            st = self._staging_for(s, poses, T)
-            if abs(wrap(poses[s, 2] - st[2])) > self.cfg.wall_first:
-                g = cog_world(BLOCK_NAMES[s], poses[s])
-                to_c = ARENA_CENTRE - g
-                self.escape = (s, g + to_c / max(float(np.linalg.norm(to_c)), 1e-6) * self.cfg.escape_distance, 1)
-                out = self._best(env, snap, poses, agent, vel, touch)
-                self.escape = None
-                if out is not None:
-                    return out
         for phase in phases:
             self.phase = phase
             self.s_goal = self._route(s, poses, self._staging_for(s, poses, T))[0]
