@@ -105,7 +105,7 @@ def evaluate_snapshots(
     progress: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """:func:`evaluate_snapshot` for every candidate, in ``workers`` forked processes (one
+    """:func:`evaluate_snapshot` for every candidate, in ``workers`` spawned processes (one
     candidate per task; each process single-threaded), rows sorted by step. A progress bar
     counts candidates (with one worker each rollout shows its episode bar too)."""
     if workers < 1:
@@ -135,7 +135,9 @@ def evaluate_snapshots(
         else:
             import multiprocessing as mp
 
-            with mp.get_context("fork").Pool(min(workers, len(snaps))) as pool:
+            # spawn, not fork: a worker forked after torch has run in this process waits forever on a
+            # lock inherited from it (seen with the shipped-size checkpoints: futex wait, 0% CPU)
+            with mp.get_context("spawn").Pool(min(workers, len(snaps))) as pool:
                 for row in pool.imap_unordered(_pool_job, [(s, seeds, max_steps, sampling) for s in snaps]):
                     done(row)
     finally:

@@ -145,7 +145,7 @@ class CollectSettings:
     replan_every: int | None = 4
 
 
-#: This (worker) process's labeller per settings (forked workers build it on their first episode).
+#: This (worker) process's labeller per settings (spawned workers build it on their first episode).
 _LABELLER: dict[CollectSettings, Labeller] = {}
 
 
@@ -211,7 +211,9 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
     else:
         import multiprocessing as mp
 
-        pool = mp.get_context("fork").Pool(min(workers, len(seeds)))
+        # spawn, not fork: a worker forked after torch has run in this process waits forever on a
+        # lock inherited from it (seen with the shipped-size checkpoints: futex wait, 0% CPU)
+        pool = mp.get_context("spawn").Pool(min(workers, len(seeds)))
         it = pool.imap(_run, jobs, chunksize=1)
     eps: list[dict[str, Any]] = []
     try:
