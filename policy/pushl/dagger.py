@@ -189,9 +189,7 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
     from policy.diffusion.config import policy_config_from_dict
 
     seeds = [int(s) for s in seeds]
-    check_training_seeds(seeds)
-    if not seeds:
-        raise S2RError("--seeds: no seeds given")
+    check_training_seeds(seeds)  # also refuses an empty list
     if max_steps < 1 or workers < 1:
         raise S2RError(f"--max-steps ({max_steps}) and --workers ({workers}) must be >= 1")
     ckpt = load_checkpoint(checkpoint)

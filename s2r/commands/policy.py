@@ -220,15 +220,13 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from policy.diffusion.checkpoint import load_checkpoint
-    from policy.pushl.dagger import check_training_seeds, collect
+    from policy.pushl.dagger import collect
     from s2r.argtypes import same_file
     from s2r.core.errors import S2RError
 
-    check_training_seeds(args.seeds)
     if same_file(args.checkpoint, args.out):
         raise S2RError(f"--out {args.out} is the --checkpoint itself; choose another output file")
-    load_checkpoint(args.checkpoint)  # missing / foreign files fail here, before any work
+    # collect() refuses test seeds, a missing or foreign checkpoint and an unknown expert before any rollout
     res = collect(args.checkpoint, args.seeds, args.out, max_steps=args.max_steps, workers=args.workers,
                   expert=args.expert, replan_every=args.replan_every, progress=True)
     if args.json:
