@@ -10,7 +10,8 @@ Resuming restores weights, optimiser, EMA, sampler history and the generator, so
 interrupted run continues exactly; it refuses a different dataset (fingerprint).
 
 Collected windows (``extra_data``, :mod:`policy.diffusion.collected`) are drawn together
-with the demonstration windows, uniformly over all windows. Fine-tuning (``init``) starts
+with the demonstration windows, uniformly over all windows (``extra_fraction``: that share
+of each batch from the collected ones). Fine-tuning (``init``) starts
 a new run from another checkpoint's weights, EMA and normalisers (kept: the network's
 input / output scaling must not change under its weights) with a fresh optimiser and
 learning-rate schedule, on any data; the checkpoint records where it started
@@ -151,7 +152,8 @@ class Trainer:
                 "extra": [self._extra_summary(x) for x in self.extra],
                 "windows": {"demos": self.windows.n_demo, "extra": list(self.windows.extra_counts)},
                 "sampled": self.sampled.tolist(),
-                "mixing": "uniform over all windows",
+                "mixing": (f"{self.tcfg.extra_fraction:g} of each batch from the extra windows" if self.tcfg.extra_fraction
+                           and self.extra else "uniform over all windows"),
             },
             "history": list(self.history),
             "best_score": self.best_score,
