@@ -9,7 +9,9 @@ never modified); all arrays in sim units::
                                            T_s, T_a, T_p, seeds (int64[E]), max_steps,
                                            expert, expert_config (JSON), replan_every,
                                            episodes, windows, successes, labels,
-                                           label_seconds (s, summed over workers), workers
+                                           label_seconds (s, summed over workers), workers,
+                                           actor ("policy" or "perturbed-expert"),
+                                           disturbances, perturb_config (JSON or null)
     /dagger/windows/states          float32 (N, T_p, 30)  Push-L observations
     /dagger/windows/actions         float32 (N, T_p, 2)   absolute pusher targets
     /dagger/windows/valid           bool    (N, T_p)      False on padded steps
@@ -21,7 +23,7 @@ never modified); all arrays in sim units::
     /dagger/rollouts/success        bool    (E,)          the policy's own rollout succeeded
     /dagger/rollouts/steps          int32   (E,)
     /dagger/rollouts/max_reward     float64 (E,)
-    /dagger/rollouts/actions        float64 (sum steps, 2) the policy's executed targets
+    /dagger/rollouts/actions        float64 (sum steps, 2) the actor's executed targets
     /dagger/rollouts/episode_ends   int64   (E,)          exclusive ends into ``actions``
 
 A window has the layout of a demonstration window of

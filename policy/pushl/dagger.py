@@ -28,7 +28,8 @@ from numpy.typing import NDArray
 from policy.diffusion.dataset import window_indices
 from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import refuse_test_seeds, run_episode
-from policy.pushl.policy import Policy, load_expert
+from policy.pushl.perturbed_expert import PerturbConfig, PerturbedExpert
+from policy.pushl.policy import Policy, load_expert, uses_env
 from policy.pushl.task import reset_state
 from s2r.core.errors import S2RError
 
@@ -117,8 +118,9 @@ class Labeller:
     def act(self, obs: NDArray[np.float64], env: PushLEnv) -> NDArray[np.float64]:
         t = len(self.actions)
         self.obs.append(np.asarray(obs, dtype=np.float32))  # as the policy sees it (runtime.DiffusionPolicy.act)
-        a = np.asarray(self.policy.act(obs, None), dtype=float).reshape(2)
-        if t % self.T_a == 0:
+        a = np.asarray(self.policy.act(obs, env if uses_env(self.policy) else None), dtype=float).reshape(2)
+        # an actor that knows where its states leave the expert's path (PerturbedExpert) says which to label
+        if t % self.T_a == 0 and getattr(self.policy, "label_at", lambda _t: True)(t):
             self._label(t)
         self.actions.append(a)
         return a
@@ -143,6 +145,12 @@ class CollectSettings:
     max_steps: int = 500
     expert: str = "expert"
     replan_every: int | None = 4
+    actor: str = "policy"  # "policy": the checkpoint; "perturbed-expert": the expert with disturbances
+    perturb: PerturbConfig | None = None  # the disturbances of the perturbed-expert actor
+
+
+#: rollout actors of :func:`collect`
+ACTORS = ("policy", "perturbed-expert")
 
 
 #: This (worker) process's labeller per settings (spawned workers build it on their first episode).
@@ -151,11 +159,18 @@ _LABELLER: dict[CollectSettings, Labeller] = {}
 
 def _labeller(st: CollectSettings) -> Labeller:
     if st not in _LABELLER:
-        from policy.diffusion.runtime import load_policy_from_checkpoint
+        if st.actor == "perturbed-expert":
+            from policy.diffusion.checkpoint import load_checkpoint
+            from policy.diffusion.config import policy_config_from_dict
 
-        pol = load_policy_from_checkpoint(st.checkpoint)
-        cfg = pol.cfg
-        _LABELLER[st] = Labeller(pol, load_expert(st.expert, st.replan_every), cfg.T_s, cfg.T_a, cfg.T_p)
+            cfg = policy_config_from_dict(load_checkpoint(st.checkpoint)["policy_config"])  # the window horizons
+            actor: Any = PerturbedExpert(load_expert(st.expert, st.replan_every), st.perturb)
+        else:
+            from policy.diffusion.runtime import load_policy_from_checkpoint
+
+            actor = load_policy_from_checkpoint(st.checkpoint)
+            cfg = actor.cfg
+        _LABELLER[st] = Labeller(actor, load_expert(st.expert, st.replan_every), cfg.T_s, cfg.T_a, cfg.T_p)
     return _LABELLER[st]
 
 
@@ -163,12 +178,14 @@ def collect_episode(seed: int, st: CollectSettings) -> dict[str, Any]:
     """One rollout of the checkpoint from ``seed`` with its labelled windows."""
     lab = _labeller(st)
     init = reset_state(int(seed))
+    if hasattr(lab.policy, "seed_episode"):
+        lab.policy.seed_episode(int(seed))  # the disturbances depend on the seed only
     lab.begin(init)
     r = run_episode(lab, PushLEnv(), init_state=init, max_steps=st.max_steps)
     return {
         "seed": int(seed), "init_state": init, "success": bool(r.success), "steps": int(r.steps),
         "max_reward": float(r.max_reward), "actions": r.actions, "windows": lab.windows,
-        "label_seconds": lab.label_seconds,
+        "label_seconds": lab.label_seconds, "disturbances": len(getattr(lab.policy, "disturbed", [])),
     }
 
 
@@ -177,12 +194,19 @@ def _run(args: tuple[int, CollectSettings]) -> dict[str, Any]:
 
 
 def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_steps: int = 500, workers: int = 1,
-            expert: str = "expert", replan_every: int | None = 4, progress: bool = True) -> dict[str, Any]:
+            expert: str = "expert", replan_every: int | None = 4, progress: bool = True,
+            actor: str = "policy", perturb: PerturbConfig | None = None) -> dict[str, Any]:
     """Roll ``checkpoint`` out on ``seeds`` (test seeds refused), label, write ``out``
     (:func:`policy.diffusion.collected.write_collected`); returns the counts.
 
+    With ``actor = "perturbed-expert"`` the rollouts are the expert's with the disturbances
+    of ``perturb`` (:mod:`policy.pushl.perturbed_expert`; default :class:`PerturbConfig`),
+    labelled at the disturbed steps and just after them; ``checkpoint`` then only gives the
+    window horizons (T_s, T_a, T_p) of the policy the windows are for.
+
     Raises:
-        S2RError: test seeds, bad counts, an unknown expert, a bad checkpoint.
+        S2RError: test seeds, bad counts, an unknown expert or actor, a bad checkpoint or
+            perturbation setting.
     """
     from policy.diffusion.checkpoint import file_sha256, load_checkpoint
     from policy.diffusion.collected import CollectedWindows, write_collected
@@ -195,7 +219,14 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
     ckpt = load_checkpoint(checkpoint)
     pcfg = policy_config_from_dict(ckpt["policy_config"])
     load_expert(expert, replan_every)  # an unknown expert fails here, before any work
-    st = CollectSettings(str(checkpoint), int(max_steps), expert, replan_every)
+    if actor not in ACTORS:
+        raise S2RError(f"actor {actor!r}: expected one of {', '.join(ACTORS)}")
+    if actor == "perturbed-expert":
+        perturb = perturb or PerturbConfig()
+        perturb.validate()
+    else:
+        perturb = None
+    st = CollectSettings(str(checkpoint), int(max_steps), expert, replan_every, actor, perturb)
     t_start = time.perf_counter()
     bar = None
     if progress:
@@ -239,12 +270,14 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
         "episodes": len(eps), "windows": len(wins), "successes": int(sum(e["success"] for e in eps)),
         "labels": len(wins), "expert_targets_per_label": T_p - pcfg.T_s + 1,
         "rollout_steps": int(sum(e["steps"] for e in eps)), "label_seconds": round(label_s, 3),
+        "actor": actor, "disturbances": int(sum(e["disturbances"] for e in eps)),
     }
     attrs = {
         "checkpoint": str(checkpoint), "checkpoint_sha256": file_sha256(checkpoint), "variant": pcfg.variant,
         "T_s": pcfg.T_s, "T_a": pcfg.T_a, "T_p": T_p, "seeds": np.asarray(seeds, dtype=np.int64),
         "max_steps": int(max_steps), "expert": expert, "expert_config": json.dumps(expert_cfg, default=str),
         "replan_every": -1 if replan_every is None else int(replan_every), "workers": int(workers), **counts,
+        "perturb_config": json.dumps(asdict(perturb) if perturb is not None else None),
     }
     cw = CollectedWindows(
         states=stack("states", (0, T_p, pcfg.state_dim), np.float32),

@@ -104,6 +104,20 @@ def register(subparsers: Any) -> None:
                    help="labelling expert (default: the state expert)")
     c.add_argument("--replan-every", type=at.positive_int(), default=4,
                    help="the expert re-plans from the state after this many targets (default 4)")
+    c.add_argument("--actor", choices=["policy", "perturbed-expert"], default="policy",
+                   help="who drives the rollouts: the checkpoint (DAgger, default) or the expert with injected "
+                        "disturbances (pusher held / target offset; labels at and just after them; the checkpoint "
+                        "then only gives the window horizons)")
+    c.add_argument("--perturb-gap", type=at.int_list(1, None, "steps"), default=[20, 50], metavar="LO,HI",
+                   help="perturbed-expert: expert steps between disturbances, uniform in [LO, HI] (default 20,50)")
+    c.add_argument("--perturb-length", type=at.int_list(1, None, "steps"), default=[3, 10], metavar="LO,HI",
+                   help="perturbed-expert: steps a disturbance lasts (default 3,10)")
+    c.add_argument("--perturb-hold", type=at.float_in(0.0, 1.0), default=0.5,
+                   help="perturbed-expert: share of disturbances that hold the pusher still (default 0.5)")
+    c.add_argument("--perturb-offset", type=at.float_list(2, "sim units"), default=[10.0, 40.0], metavar="LO,HI",
+                   help="perturbed-expert: offset targets lie LO-HI sim units from the pusher (default 10,40)")
+    c.add_argument("--label-after", type=at.nonneg_int(), default=12,
+                   help="perturbed-expert: steps after a disturbance that are still labelled (default 12)")
     c.add_argument("--json", action="store_true", help="print the counts as JSON on stdout")
     c.set_defaults(func=_collect)
 
@@ -226,9 +240,22 @@ def _collect(args: argparse.Namespace) -> int:
 
     if same_file(args.checkpoint, args.out):
         raise S2RError(f"--out {args.out} is the --checkpoint itself; choose another output file")
-    # collect() refuses test seeds, a missing or foreign checkpoint and an unknown expert before any rollout
+    perturb = None
+    if args.actor == "perturbed-expert":
+        from policy.pushl.perturbed_expert import PerturbConfig
+
+        for flag, v in (("--perturb-gap", args.perturb_gap), ("--perturb-length", args.perturb_length),
+                        ("--perturb-offset", args.perturb_offset)):
+            if len(v) != 2:
+                raise S2RError(f"{flag} {','.join(map(str, v))}: expected two numbers LO,HI")
+        perturb = PerturbConfig(gap=tuple(args.perturb_gap), length=tuple(args.perturb_length),
+                                hold_fraction=args.perturb_hold, offset=tuple(args.perturb_offset),
+                                label_after=args.label_after)
+    # collect() refuses test seeds, a missing or foreign checkpoint, an unknown expert and a bad
+    # perturbation before any rollout
     res = collect(args.checkpoint, args.seeds, args.out, max_steps=args.max_steps, workers=args.workers,
-                  expert=args.expert, replan_every=args.replan_every, progress=True)
+                  expert=args.expert, replan_every=args.replan_every, progress=True,
+                  actor=args.actor, perturb=perturb)
     if args.json:
         print_json(res)
     else:
