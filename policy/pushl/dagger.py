@@ -10,6 +10,10 @@ which continues for ``T_p - T_s + 1`` targets, enough to fill one training windo
 the rollout goes on with the policy's own actions. Units: sim units, control steps,
 seconds.
 
+With ``actor = "perturbed-expert"`` the rollouts are the state expert's own with injected
+disturbances (:mod:`policy.pushl.perturbed_expert`), labelled at and just after them; the
+checkpoint then only gives the window horizons.
+
 Each episode depends only on its seed (the policy's sampling noise is re-seeded at every
 reset, as in ``s2r policy eval``), so the file does not depend on the worker count.
 """
