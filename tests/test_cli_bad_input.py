@@ -281,6 +281,8 @@ CASES = [
      "perturbation offset = -5.0,10.0"),
     ("collect-actor-unknown", ["policy", "collect", "--checkpoint", "{ckpt}", "--seeds", "6000", "--out", "c.hdf5",
                                "--actor", "noisy"], "invalid choice: 'noisy'"),
+    ("train-windows-plan-starts-old-file", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
+                                            "--windows", "plan-starts"], "no plan_start"),
     ("train-extra-is-demos", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run",
                               "--extra-data", "{demos}"], "pass it as --data"),
     ("train-extra-missing", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run",

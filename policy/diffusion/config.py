@@ -302,6 +302,9 @@ class TrainConfig:
             ``--extra-data`` (0 = uniform over all windows, so a source weighs by its window
             count; a rollout of L steps gives only ~L / T_a windows against ~L of a
             demonstration). Must lie in [0, 1).
+        windows: ``"all"`` demonstration windows, or ``"plan-starts"``: only those whose
+            labelled step is one where the expert planned from the state (needs the
+            demonstrations' ``plan_start``; see :class:`policy.diffusion.dataset.WindowSampler`).
     """
 
     steps: int = 20000
@@ -324,6 +327,7 @@ class TrainConfig:
     num_threads: int = 1
     augment: str = "none"
     extra_fraction: float = 0.0
+    windows: str = "all"
 
     def validate(self) -> None:
         """Raise :class:`s2r.core.errors.ConfigError` if the EMA or AdamW settings are out of range."""
@@ -332,6 +336,8 @@ class TrainConfig:
         def ok(v: Any, lo: float, hi: float) -> bool:
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v < hi
 
+        if self.windows not in ("all", "plan-starts"):
+            raise ConfigError(f"windows = {self.windows!r}: expected 'all' or 'plan-starts'")
         if not ok(self.extra_fraction, 0.0, 1.0):
             raise ConfigError(f"extra_fraction = {self.extra_fraction!r}: expected a number in [0, 1)")
         if not ok(self.ema_max_decay, 0.0, 1.0):

@@ -42,6 +42,9 @@ class Demonstrations:
     episode_ends: np.ndarray
     fingerprint: str
     source: str = ""
+    #: (N,) bool: the expert planned from the state at that step (``plan_start`` of every
+    #: episode); None when the file does not record it
+    plan_start: np.ndarray | None = None
 
     @property
     def num_episodes(self) -> int:
@@ -88,7 +91,7 @@ def load_demonstrations(path: str | Path) -> Demonstrations:
     """
     path = Path(path)
     f = open_hdf5(path, "demonstrations")
-    states, actions, ends, fp_items = [], [], [], []
+    states, actions, ends, fp_items, plan = [], [], [], [], []
     with f:
         if "data" not in f:
             hint = " (collected windows: pass them as --extra-data)" if "dagger" in f else ""
@@ -125,6 +128,15 @@ def load_demonstrations(path: str | Path) -> Demonstrations:
                     )
             if len(kp) == 0:
                 continue
+            if "plan_start" in g:
+                ps = np.asarray(g["plan_start"]).astype(bool).reshape(-1)
+                if len(ps) != len(kp):
+                    raise ConfigError(f"demonstrations {path}: /data/{name}/plan_start has {len(ps)} steps, "
+                                      f"the episode {len(kp)}")
+                plan.append(ps)
+                fp_items.append((f"{name}/plan_start", ps))
+            else:
+                plan.append(None)
             states.append(np.concatenate([kp, ag], axis=1))
             actions.append(ac)
             n += len(kp)
@@ -132,8 +144,10 @@ def load_demonstrations(path: str | Path) -> Demonstrations:
             fp_items += [(f"{name}/keypoints", kp), (f"{name}/agent_pos", ag), (f"{name}/actions", ac)]
     if not states:
         raise ConfigError(f"demonstrations {path}: no non-empty /data/demo_<i> episodes")
+    plan_start = np.concatenate(plan) if all(p is not None for p in plan) else None
     return Demonstrations(
-        np.concatenate(states), np.concatenate(actions), np.asarray(ends), arrays_fingerprint(fp_items), str(path)
+        np.concatenate(states), np.concatenate(actions), np.asarray(ends), arrays_fingerprint(fp_items), str(path),
+        plan_start,
     )
 
 
@@ -142,6 +156,9 @@ _GOAL_CENTRE = goal_rectangle_centre()
 
 #: Training-window augmentations (``TrainConfig.augment``).
 AUGMENTATIONS = ("none", "rot180")
+#: Which demonstration windows are trained on (``TrainConfig.windows``): every start, or
+#: only those whose labelled step is a plan start of the expert (``plan_start``).
+WINDOW_SETS = ("all", "plan-starts")
 
 
 def turn_about_goal_centre(points: np.ndarray) -> np.ndarray:
@@ -193,13 +210,26 @@ class WindowSampler:
     ``arena``, default the walls' centre lines, sim units) is drawn turned with probability 1/2. Windows near a wall are never turned:
     their turned copy would put blocks where the walls are. Collected windows are turned
     by the same rule.
+
+    ``windows="plan-starts"``: only the demonstration windows whose labelled step (index
+    ``T_s - 1``) is a step where the expert planned from the state (``demos.plan_start``).
+    Inside a chunk the demonstrated future is the plan made up to ``replan_every - 1`` steps
+    earlier, which a fresh plan from the same state contradicts by a median of 4 sim units
+    (p90 23; ``benchmarks/expert_chunk_consistency.py``); at a plan start it is a function
+    of the state. Collected windows are labelled from their own state and always kept.
     """
 
     def __init__(self, demos: Demonstrations, T_p: int, T_s: int, T_a: int, augment: str = "none",
                  arena: tuple[float, float] = (ARENA_LO, ARENA_HI), extra: Sequence[Any] = (),
-                 extra_fraction: float = 0.0) -> None:
+                 extra_fraction: float = 0.0, windows: str = "all") -> None:
         if augment not in AUGMENTATIONS:
             raise ConfigError(f"augment = {augment!r}: expected one of {', '.join(AUGMENTATIONS)}")
+        if windows not in WINDOW_SETS:
+            raise ConfigError(f"windows = {windows!r}: expected one of {', '.join(WINDOW_SETS)}")
+        if windows == "plan-starts" and demos.plan_start is None:
+            raise ConfigError(f"demonstrations {demos.source}: no plan_start in every episode (files written before "
+                              "session 8, or by the legacy expert); regenerate them with `s2r pushl demos` or train "
+                              "with --windows all")
         self.demos = demos
         self.T_p = T_p
         self.augment = augment
@@ -207,6 +237,10 @@ class WindowSampler:
         starts, lo, hi = [], [], []
         for s0, e0 in zip(demos.episode_starts, demos.episode_ends):
             st = window_starts(int(e0 - s0), T_p, T_s, T_a)
+            if windows == "plan-starts":
+                # keep the windows whose labelled step t = start + T_s - 1 is one where the expert
+                # planned from the state: their future is a function of the state at t
+                st = st[demos.plan_start[s0 + st + T_s - 1]]
             starts.append(s0 + st)
             lo.append(np.full(len(st), s0))
             hi.append(np.full(len(st), e0 - 1))

@@ -88,7 +88,8 @@ class Trainer:
         self.tsampler = make_timestep_sampler(policy_cfg.diffusion.timestep_sampler, self.model.diffusion.num_timesteps)
         self.extra = list(extra)
         self.windows = WindowSampler(demos, policy_cfg.T_p, policy_cfg.T_s, policy_cfg.T_a, train_cfg.augment,
-                                     extra=self.extra, extra_fraction=train_cfg.extra_fraction)
+                                     extra=self.extra, extra_fraction=train_cfg.extra_fraction,
+                                     windows=train_cfg.windows)
         self.gen = torch.Generator().manual_seed(train_cfg.seed)
         if normalizers is None:
             norm_states, norm_actions = self.windows.normalizer_data()

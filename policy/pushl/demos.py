@@ -14,6 +14,10 @@ File layout (written atomically, float32, gzip)::
     /data/demo_<i>/obs/agent_pos    (T, 2)  pusher centre (u, v)
     /data/demo_<i>/obs/block_poses  (T, 6)  (u0, v0, theta0, u1, v1, theta1), angles wrapped to [-pi, pi)
     /data/demo_<i>/obs/state        (T, 8)  raw state vector (unwrapped angles)
+    /data/demo_<i>/plan_start       (T,)    uint8, 1 where the expert planned from the state
+                                            at that step (0: it executed a target planned
+                                            at an earlier step); state expert only, files
+                                            written since session 8
 
 Observation t is the one the action t was chosen from (obs before the step).
 Replaying ``actions`` from ``init_state`` with :class:`policy.pushl.env.PushLEnv`
@@ -50,14 +54,19 @@ class _Impatient:
 
     def __init__(self, expert, limit: int) -> None:
         self.expert, self.limit = expert, limit
+        self.plan_start: list[bool] = []
 
     def reset(self) -> None:
         self.expert.reset()
+        self.plan_start = []
 
     def act(self, obs, env):
         if env.steps >= self.limit and self.expert.phase == 1:
             raise _GiveUp
-        return self.expert.act(obs, env)
+        a = self.expert.act(obs, env)
+        if hasattr(self.expert, "planned"):  # the state expert says whether it planned at this step
+            self.plan_start.append(bool(self.expert.planned))
+        return a
 
 
 def _episode(seed: int, max_steps: int, expert: str = "expert", replan_every: int | None = None) -> dict[str, Any] | None:
@@ -72,7 +81,9 @@ def _episode(seed: int, max_steps: int, expert: str = "expert", replan_every: in
     states = r.states[:T]
     poses = states[:, :6].copy()
     poses[:, [2, 5]] = wrap_angle(poses[:, [2, 5]])
+    extra = {"plan_start": np.asarray(pol.plan_start[:T], dtype=np.uint8)} if len(pol.plan_start) >= T else {}
     return {
+        **extra,
         "seed": seed,
         "init_state": r.init_state,
         "max_reward": r.max_reward,
@@ -242,6 +253,8 @@ def write_demos(out: str | os.PathLike, demos: list[dict[str, Any]], **meta: Any
                 o = g.create_group("obs")
                 for key in ("keypoints", "agent_pos", "block_poses", "state"):
                     o.create_dataset(key, data=np.asarray(d[key], dtype=np.float32), **kw)
+                if d.get("plan_start") is not None:
+                    g.create_dataset("plan_start", data=np.asarray(d["plan_start"], dtype=np.uint8), **kw)
                 total += T
             data.attrs["total"] = total
             data.attrs["env_args"] = json.dumps(env_args)
@@ -264,6 +277,8 @@ def read_demos(path: str | os.PathLike) -> tuple[list[dict[str, Any]], dict[str,
             g = f["data"][n]
             d = {k: g["obs"][k][()] for k in g["obs"]}
             d["actions"] = g["actions"][()]
+            if "plan_start" in g:
+                d["plan_start"] = g["plan_start"][()]
             d["seed"] = int(g.attrs["seed"])
             d["init_state"] = g.attrs["init_state"][()]
             d["max_reward"] = float(g.attrs["max_reward"])

@@ -390,6 +390,9 @@ class StateExpert(ExpertPolicy):
         return best_targets
 
     def act(self, obs: NDArray[np.float64], env: PushLEnv) -> NDArray[np.float64]:
+        #: did this call plan from the state? (False: it executes a target buffered before;
+        #: recorded per step in the demonstrations as ``plan_start``)
+        self.planned = not self.pending
         if not self.pending:
             targets = self.plan_from(env)
             k = self.cfg.replan_every

@@ -71,7 +71,8 @@ def load_expert(spec: str = "expert", replan_every: int | None = None) -> Policy
     """A scripted expert (:data:`EXPERTS`). ``replan_every``: re-plan from the state after
     this many targets with no memory (the state expert's own ``replan_every``; the legacy
     planner is wrapped in :class:`Replanned`); None keeps each expert's default (the state
-    expert executes whole primitives, re-planning from the state after each)."""
+    expert re-plans after ``StateExpertConfig.replan_every`` = 4 targets; the legacy planner
+    keeps its memory)."""
     if spec not in EXPERTS:
         raise S2RError(f"unknown expert {spec!r}: expected one of {', '.join(EXPERTS)}")
     if spec == "expert":

@@ -52,6 +52,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--extra-fraction", type=at.float_in(0.0, 1.0, hi_open=True), default=None,
                    help="share of each batch drawn from the --extra-data windows (default 0 = uniform over all "
                         "windows, each source by its window count)")
+    p.add_argument("--windows", choices=["all", "plan-starts"], default=None,
+                   help="demonstration windows trained on: all (default), or plan-starts: only those whose labelled "
+                        "step is one where the expert planned from the state (their future is a function of the "
+                        "state; needs demonstrations that record plan_start)")
     p.add_argument("--minutes", type=at.positive_float("minutes"), default=None,
                    help="stop this run after M minutes of wall time (last.pt written; --resume continues)")
     p.add_argument("--input-perturbation", type=at.float_in(0.0, 1.0), default=None,
@@ -174,7 +178,7 @@ def _train(args: argparse.Namespace) -> int:
     t_over: dict[str, Any] = {}
     for key, attr in (("lr", "lr"), ("num_threads", "threads"), ("checkpoint_every", "checkpoint_every"),
                       ("eval_every", "eval_every"), ("eval_episodes", "eval_episodes"), ("seed", "seed"),
-                      ("augment", "augment"), ("extra_fraction", "extra_fraction")):
+                      ("augment", "augment"), ("extra_fraction", "extra_fraction"), ("windows", "windows")):
         if getattr(args, attr) is not None:
             t_over[key] = getattr(args, attr)
     p_over: dict[str, Any] = {}

@@ -43,7 +43,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--expert", choices=("expert", "expert-legacy"), default="expert",
                    help="the demonstrator (default: expert, the state-consistent planner)")
     p.add_argument("--replan-every", type=at.positive_int(), default=None, metavar="K",
-                   help="the demonstrator re-plans from the state every K steps (default: after each primitive)")
+                   help="the demonstrator re-plans from the state every K steps "
+                        "(default: the state expert's 4; the legacy planner keeps its memory)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=_demos)
 
