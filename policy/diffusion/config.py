@@ -142,6 +142,9 @@ class DiffusionConfig:
 SAMPLERS: tuple[str, ...] = ("ddim", "ddpm")
 #: decoder likelihoods of the t = 0 variational term
 T0_TERMS: tuple[str, ...] = ("gaussian", "discretized")
+#: which demonstration windows are trained on (``TrainConfig.windows``): every start, or
+#: only those whose labelled step is a plan start of the expert (``plan_start``)
+WINDOW_SETS: tuple[str, ...] = ("all", "plan-starts")
 
 
 def with_sampling(
@@ -336,8 +339,8 @@ class TrainConfig:
         def ok(v: Any, lo: float, hi: float) -> bool:
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v < hi
 
-        if self.windows not in ("all", "plan-starts"):
-            raise ConfigError(f"windows = {self.windows!r}: expected 'all' or 'plan-starts'")
+        if self.windows not in WINDOW_SETS:
+            raise ConfigError(f"windows = {self.windows!r}: expected one of {', '.join(WINDOW_SETS)}")
         if not ok(self.extra_fraction, 0.0, 1.0):
             raise ConfigError(f"extra_fraction = {self.extra_fraction!r}: expected a number in [0, 1)")
         if not ok(self.ema_max_decay, 0.0, 1.0):

@@ -24,6 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from policy.diffusion.config import WINDOW_SETS
 from policy.pushl.task import ARENA_HI, ARENA_LO
 from s2r.core.errors import ConfigError
 from transforms.blocks import goal_rectangle_centre
@@ -156,9 +157,7 @@ _GOAL_CENTRE = goal_rectangle_centre()
 
 #: Training-window augmentations (``TrainConfig.augment``).
 AUGMENTATIONS = ("none", "rot180")
-#: Which demonstration windows are trained on (``TrainConfig.windows``): every start, or
-#: only those whose labelled step is a plan start of the expert (``plan_start``).
-WINDOW_SETS = ("all", "plan-starts")
+
 
 
 def turn_about_goal_centre(points: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from policy.diffusion.config import SAMPLERS, T0_TERMS
+from policy.diffusion.config import SAMPLERS, T0_TERMS, WINDOW_SETS
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.core.errors import S2RError
@@ -52,7 +52,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--extra-fraction", type=at.float_in(0.0, 1.0, hi_open=True), default=None,
                    help="share of each batch drawn from the --extra-data windows (default 0 = uniform over all "
                         "windows, each source by its window count)")
-    p.add_argument("--windows", choices=["all", "plan-starts"], default=None,
+    p.add_argument("--windows", choices=list(WINDOW_SETS), default=None,
                    help="demonstration windows trained on: all (default), or plan-starts: only those whose labelled "
                         "step is one where the expert planned from the state (their future is a function of the "
                         "state; needs demonstrations that record plan_start)")
