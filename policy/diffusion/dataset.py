@@ -159,7 +159,6 @@ _GOAL_CENTRE = goal_rectangle_centre()
 AUGMENTATIONS = ("none", "rot180")
 
 
-
 def turn_about_goal_centre(points: np.ndarray) -> np.ndarray:
     """Turn (u, v) pairs by pi about the goal rectangle's centre: ``p' = 2 c - p``.
 
