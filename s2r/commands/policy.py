@@ -248,8 +248,8 @@ def _collect(args: argparse.Namespace) -> int:
     if args.actor == "perturbed-expert":
         from policy.pushl.perturbed_expert import PerturbConfig
 
-        for flag, v in (("--perturb-gap", args.perturb_gap), ("--perturb-length", args.perturb_length),
-                        ("--perturb-offset", args.perturb_offset)):
+        # (--perturb-offset is two numbers by its type already)
+        for flag, v in (("--perturb-gap", args.perturb_gap), ("--perturb-length", args.perturb_length)):
             if len(v) != 2:
                 raise S2RError(f"{flag} {','.join(map(str, v))}: expected two numbers LO,HI")
         perturb = PerturbConfig(gap=tuple(args.perturb_gap), length=tuple(args.perturb_length),
