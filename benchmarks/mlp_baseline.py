@@ -2,7 +2,7 @@
 
     python benchmarks/mlp_baseline.py --demos fixtures/demos/pushl_expert_200.hdf5
         [--model mlp|nn] [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
-        [--workers 2] [--json]
+        [--windows all|plan-starts] [--workers 2] [--json]
 
 An MLP (3 x 512, SiLU) maps the last two observations (s_{t-1}, s_t: 30 numbers each,
 keypoints and pusher, sim units) to the next 4 pusher targets, as offsets from the current
@@ -13,7 +13,12 @@ training windows and on the held-out demonstrations, then the closed loop on ``-
 learnable the demonstrations are, beside the same-data diffusion policies. ``--model nn``
 replaces the MLP by the nearest training input's targets (normalised inputs, a k-d tree):
 it fits the training windows exactly, so its closed loop measures how far the demonstrated
-states cover the states the learner reaches. The default
+states cover the states the learner reaches. ``--windows plan-starts`` trains on (and
+reports the errors of) only the windows whose current step is a plan start (``plan_start``
+of the demonstrations file): the steps where the expert planned from the state, so their 4
+targets are a function of the state. The held-out errors are reported on both window sets
+(the plan-start one where the held-out file records ``plan_start``).
+The default
 seeds are outside the demonstrations' (1000 upwards) and the test seeds (100000-100049).
 """
 
@@ -33,18 +38,29 @@ sys.path.insert(0, str(ROOT))
 K = 4  # targets per prediction (T_a)
 
 
-def windows(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(inputs (N, 60), targets (N, 2K)) from every step of every demonstration."""
+def windows(path: Path, plan_starts: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs (N, 60), targets (N, 2K)) from every step of every demonstration, or with
+    ``plan_starts`` only from the steps where the expert planned from the state.
+
+    Raises ``ValueError`` naming the file when ``plan_starts`` is asked of a file without
+    ``/data/demo_<i>/plan_start``.
+    """
     import h5py
 
     X, Y = [], []
     with h5py.File(path, "r") as f:
         for name in f["data"]:
             g = f["data"][name]
+            if plan_starts and "plan_start" not in g:
+                raise ValueError(f"demonstrations {path}: /data/{name} has no plan_start (regenerate the file "
+                                 f"with `s2r pushl demos` to use --windows plan-starts)")
+            keep = g["plan_start"][()].astype(bool) if plan_starts else None
             obs = np.concatenate([g["obs/keypoints"][:], g["obs/agent_pos"][:]], axis=1).astype(np.float64)
             act = g["actions"][:].astype(np.float64)
             T = len(act)
             for t in range(T):
+                if keep is not None and not keep[t]:
+                    continue
                 prev = obs[max(t - 1, 0)]
                 idx = np.minimum(np.arange(t, t + K), T - 1)
                 X.append(np.concatenate([prev, obs[t]]))
@@ -143,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=5.0)
     ap.add_argument("--seeds", default="5000-5019")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--windows", choices=["all", "plan-starts"], default="all",
+                    help="train on every demonstration step or only on plan starts (default all)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if not (np.isfinite(args.minutes) and args.minutes > 0) or args.workers < 1:
@@ -155,8 +173,17 @@ def main(argv: list[str] | None = None) -> int:
     seeds = parse_seed_range(args.seeds)
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    X, Y = windows(args.demos)
-    Xh, Yh = windows(args.heldout)
+    ps = args.windows == "plan-starts"
+    try:
+        X, Y = windows(args.demos, plan_starts=ps)
+        Xh, Yh = windows(args.heldout)
+    except (OSError, ValueError) as e:
+        print(f"mlp_baseline: error: {e}", file=sys.stderr)
+        return 2
+    try:  # the held-out plan-start windows, where the file records them (either --windows)
+        Xhp, Yhp = windows(args.heldout, plan_starts=True)
+    except ValueError:
+        Xhp, Yhp = None, None
     mx, sx = X.mean(0), X.std(0) + 1e-6
     my, sy = Y.mean(0), Y.std(0) + 1e-6
     xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
@@ -180,12 +207,14 @@ def main(argv: list[str] | None = None) -> int:
                         unit="ep", dynamic_ncols=True))
     out = {
         "demos": str(args.demos),
+        "windows": args.windows,
         "train_windows": len(X),
         "model": args.model,
         "train_minutes": args.minutes if args.model == "mlp" else 0.0,
         "train_steps": steps,
         "first_target_error_train": first_err(X, Y),
         "first_target_error_heldout": first_err(Xh, Yh),
+        "first_target_error_heldout_plan_starts": first_err(Xhp, Yhp) if Xhp is not None else None,
         "seeds": args.seeds,
         "success_rate": float(np.mean([r["success"] for r in res])),
         "mean_score": float(np.mean([r["score"] for r in res])),

@@ -77,3 +77,24 @@ def test_train_cli_refuses_plan_starts_on_an_old_file(tmp_path, capsys):
     rc = main(["policy", "train", "--data", str(data), "--variant", "ours", "--out", str(tmp_path / "run"),
                "--steps", "2", "--windows", "plan-starts"])
     assert rc == 2 and "no plan_start" in capsys.readouterr().err
+
+
+def test_mlp_baseline_plan_start_windows_are_the_plan_start_steps(episode, tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "mlp_baseline", Path(__file__).resolve().parent.parent / "benchmarks" / "mlp_baseline.py")
+    mb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mb)
+    write_demos(tmp_path / "d.hdf5", [episode], expert="expert")
+    X, Y = mb.windows(tmp_path / "d.hdf5")
+    Xp, Yp = mb.windows(tmp_path / "d.hdf5", plan_starts=True)
+    ps = episode["plan_start"].astype(bool)
+    assert len(X) == len(ps) and len(Xp) == int(ps.sum())
+    assert np.array_equal(Xp, X[ps]) and np.array_equal(Yp, Y[ps])
+    old = write_synthetic_demos(tmp_path / "old.hdf5")
+    with pytest.raises(ValueError, match="no plan_start"):
+        mb.windows(old, plan_starts=True)
+    assert mb.main(["--demos", str(old), "--heldout", str(old), "--windows", "plan-starts"]) == 2
+    assert "no plan_start" in capsys.readouterr().err
