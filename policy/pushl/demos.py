@@ -117,6 +117,40 @@ def _run(args: tuple) -> tuple[int, dict[str, Any] | None]:
     return seed, _episode(seed, max_steps, expert, replan_every)
 
 
+class _SeedPrefix:
+    """The episodes of seeds ``seed_start, seed_start + 1, ...`` (test seeds skipped), fed in
+    any order: ``successes`` holds the successful ones of the unbroken run of finished seeds
+    from ``seed_start`` up, in seed order, so the first N of them are the first N
+    successful seeds whatever order the workers finished in."""
+
+    def __init__(self, seed_start: int, skip: set[int]) -> None:
+        self.next_seed, self.skip = seed_start, skip
+        self.pending: dict[int, dict[str, Any] | None] = {}
+        self.successes: list[dict[str, Any]] = []
+        self.attempted = 0  # seeds in the unbroken finished run
+        self._attempted_at: list[int] = []  # attempted when each success joined
+        self.arrived_successes = 0
+
+    def add(self, seed: int, result: dict[str, Any] | None) -> None:
+        self.pending[seed] = result
+        self.arrived_successes += result is not None
+        while True:
+            while self.next_seed in self.skip:
+                self.next_seed += 1
+            if self.next_seed not in self.pending:
+                return
+            res = self.pending.pop(self.next_seed)
+            self.next_seed += 1
+            self.attempted += 1
+            if res is not None:
+                self.successes.append(res)
+                self._attempted_at.append(self.attempted)
+
+    def attempted_for(self, n: int) -> int:
+        """Seeds tried up to and including the ``n``-th success (all finished ones if fewer)."""
+        return self._attempted_at[n - 1] if len(self.successes) >= n else self.attempted
+
+
 def generate_demos(
     out: str | os.PathLike,
     episodes: int,
@@ -154,8 +188,9 @@ def generate_demos(
                 yield (s, max_steps, expert, replan_every)
             s += 1
 
-    results: list[dict[str, Any]] = []
-    attempted = 0
+    prefix = _SeedPrefix(seed_start, test)
+    arrived = 0
+    last_checkpoint = 0
     bar = None
     if progress:
         from tqdm import tqdm
@@ -168,25 +203,26 @@ def generate_demos(
         import multiprocessing as mp
 
         pool = mp.get_context("fork").Pool(workers)
-        it = pool.imap(_run, seeds(), chunksize=1)
+        # unordered: a slow episode (a failure runs all --max-steps) does not hold back the
+        # report of the ones after it; _SeedPrefix keeps the result the ordered one's
+        it = pool.imap_unordered(_run, seeds(), chunksize=1)
     try:
         for seed, res in it:
-            attempted += 1
-            if res is not None:
-                results.append(res)
-                if bar is not None:
-                    bar.update(1)
-                if checkpoint_every and len(results) % checkpoint_every == 0 and len(results) < episodes:
-                    part = sorted(results, key=lambda r: r["seed"])
-                    write_demos(out, part, seed_start=seed_start, attempted=attempted, max_steps=max_steps,
-                                expert=expert, replan_every=replan_every, partial=True)
+            arrived += 1
+            prefix.add(seed, res)
             if bar is not None:
-                bar.set_postfix(tried=attempted, ok=f"{len(results) / attempted:.0%}")
-            if len(results) >= episodes:
+                bar.n = min(episodes, prefix.arrived_successes)
+                bar.set_postfix(tried=arrived, ok=f"{prefix.arrived_successes / arrived:.0%}", done_up_to=prefix.next_seed - 1)
+            n = len(prefix.successes)
+            if checkpoint_every and n // checkpoint_every > last_checkpoint and n < episodes:
+                last_checkpoint = n // checkpoint_every
+                write_demos(out, prefix.successes, seed_start=seed_start, attempted=prefix.attempted,
+                            max_steps=max_steps, expert=expert, replan_every=replan_every, partial=True)
+            if n >= episodes:
                 break
-            if not results and attempted >= GIVE_UP_AFTER:
+            if not prefix.arrived_successes and arrived >= GIVE_UP_AFTER:
                 raise S2RError(
-                    f"pushl demos: the expert solved none of {attempted} episodes within --max-steps {max_steps}; "
+                    f"pushl demos: the expert solved none of {arrived} episodes within --max-steps {max_steps}; "
                     f"it needs a few hundred steps (default 500)"
                 )
     finally:
@@ -194,7 +230,8 @@ def generate_demos(
             pool.terminate()
         if bar is not None:
             bar.close()
-    results.sort(key=lambda r: r["seed"])
+    results = prefix.successes[:episodes]
+    attempted = prefix.attempted_for(episodes)
     write_demos(out, results, seed_start=seed_start, attempted=attempted, max_steps=max_steps,
                 expert=expert, replan_every=replan_every)
     p = Path(out)

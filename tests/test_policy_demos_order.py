@@ -1,0 +1,67 @@
+"""`s2r pushl demos` takes the first N successful seeds in seed order, whatever order the
+workers finish their episodes in (results arrive unordered so a slow episode does not
+freeze the progress report)."""
+
+from __future__ import annotations
+
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from policy.pushl import demos as demos_mod
+from policy.pushl.demos import _SeedPrefix, generate_demos
+
+
+def _fake_episode(seed: int) -> dict | None:
+    """Seeds divisible by 3 fail; the rest give a 2-step episode tagged with the seed."""
+    if seed % 3 == 0:
+        return None
+    z = np.zeros((2, 2))
+    return {"seed": seed, "init_state": np.zeros(8), "max_reward": 1.0, "actions": z + seed,
+            "keypoints": np.zeros((2, 28)), "agent_pos": z, "block_poses": np.zeros((2, 6)),
+            "state": np.zeros((2, 8)), "plan_start": np.ones(2, np.uint8)}
+
+
+def _fake_run(args: tuple) -> tuple[int, dict | None]:
+    seed = args[0]
+    if seed == 1000:  # the first seed is the slowest: every later result arrives before it
+        time.sleep(1.0)
+    return seed, _fake_episode(seed)
+
+
+def test_seed_prefix_keeps_seed_order_whatever_the_arrival_order():
+    rng = np.random.default_rng(0)
+    seeds = [s for s in range(10, 40) if s != 17]  # 17 plays a skipped (test) seed
+    order = rng.permutation(seeds)
+    p = _SeedPrefix(10, skip={17})
+    for s in order:
+        p.add(int(s), _fake_episode(int(s)))
+    ok = [s for s in seeds if s % 3]
+    assert [d["seed"] for d in p.successes] == ok and p.attempted == len(seeds)
+    assert p.arrived_successes == len(ok)
+    # the 5th success is seed 16 (10, 11, 13, 14, 16): 7 seeds tried up to it (10..16)
+    assert ok[4] == 16 and p.attempted_for(5) == 7
+
+
+def test_seed_prefix_waits_for_a_missing_seed():
+    p = _SeedPrefix(0, skip=set())
+    p.add(2, _fake_episode(2))
+    p.add(1, _fake_episode(1))
+    assert p.successes == [] and p.attempted == 0 and p.arrived_successes == 2
+    p.add(0, None)
+    assert [d["seed"] for d in p.successes] == [1, 2] and p.attempted == 3
+
+
+def test_generate_demos_with_workers_takes_the_first_successful_seeds(tmp_path, monkeypatch):
+    monkeypatch.setattr(demos_mod, "_run", _fake_run)
+    monkeypatch.setattr(demos_mod, "_worker_policy", lambda *a: None)
+    out = tmp_path / "d.hdf5"
+    summary = generate_demos(out, episodes=5, seed_start=1000, workers=2, progress=False)
+    # from 1000 up, 1002 and 1005 (multiples of 3) fail: the first 5 successes span 7 seeds
+    with h5py.File(out, "r") as f:
+        got = [int(f["data"][f"demo_{i}"].attrs["seed"]) for i in range(len(f["data"]))]
+    assert got == [1000, 1001, 1003, 1004, 1006]
+    assert summary["demos"] == 5 and summary["attempted"] == 7
+    assert summary["success_rate"] == pytest.approx(5 / 7)
