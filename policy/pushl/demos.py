@@ -204,7 +204,7 @@ def generate_demos(
 
         pool = mp.get_context("fork").Pool(workers)
         # unordered: a slow episode (a failure runs all --max-steps) does not hold back the
-        # report of the ones after it; _SeedPrefix keeps the result the ordered one's
+        # report of the ones after it; _SeedPrefix still keeps the first successful seeds in order
         it = pool.imap_unordered(_run, seeds(), chunksize=1)
     try:
         for seed, res in it:
@@ -212,7 +212,8 @@ def generate_demos(
             prefix.add(seed, res)
             if bar is not None:
                 bar.n = min(episodes, prefix.arrived_successes)
-                bar.set_postfix(tried=arrived, ok=f"{prefix.arrived_successes / arrived:.0%}", done_up_to=prefix.next_seed - 1)
+                bar.set_postfix(tried=arrived, ok=f"{prefix.arrived_successes / arrived:.0%}",
+                                done_up_to=prefix.next_seed - 1)
             n = len(prefix.successes)
             if checkpoint_every and n // checkpoint_every > last_checkpoint and n < episodes:
                 last_checkpoint = n // checkpoint_every
