@@ -98,3 +98,14 @@ def test_mlp_baseline_plan_start_windows_are_the_plan_start_steps(episode, tmp_p
         mb.windows(old, plan_starts=True)
     assert mb.main(["--demos", str(old), "--heldout", str(old), "--windows", "plan-starts"]) == 2
     assert "no plan_start" in capsys.readouterr().err
+
+
+def test_the_shipped_plan_start_demonstrations_record_their_plan_starts():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "fixtures" / "demos" / "pushl_expert_plan_starts_100.hdf5"
+    demos = load_demonstrations(path)
+    assert demos.plan_start is not None and len(demos.plan_start) == 27784
+    assert int(demos.plan_start.sum()) == 7226  # 26% of the steps
+    kept = WindowSampler(demos, 16, 2, 4, windows="plan-starts")
+    assert 0.2 < len(kept) / len(WindowSampler(demos, 16, 2, 4)) < 0.3
