@@ -38,34 +38,27 @@ sys.path.insert(0, str(ROOT))
 K = 4  # targets per prediction (T_a)
 
 
-def windows(path: Path, plan_starts: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """(inputs (N, 60), targets (N, 2K)) from every step of every demonstration, or with
-    ``plan_starts`` only from the steps where the expert planned from the state.
-
-    Raises ``ValueError`` naming the file when ``plan_starts`` is asked of a file without
-    ``/data/demo_<i>/plan_start``.
-    """
+def windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(inputs (N, 60), targets (N, 2K), plan starts (N,) bool) from every step of every
+    demonstration; the plan-start mask (the steps where the expert planned from the state)
+    is None when the file does not record ``/data/demo_<i>/plan_start``."""
     import h5py
 
-    X, Y = [], []
+    X, Y, P = [], [], []
     with h5py.File(path, "r") as f:
         for name in f["data"]:
             g = f["data"][name]
-            if plan_starts and "plan_start" not in g:
-                raise ValueError(f"demonstrations {path}: /data/{name} has no plan_start (regenerate the file "
-                                 f"with `s2r pushl demos` to use --windows plan-starts)")
-            keep = g["plan_start"][()].astype(bool) if plan_starts else None
+            P.append(g["plan_start"][()].astype(bool) if "plan_start" in g else None)
             obs = np.concatenate([g["obs/keypoints"][:], g["obs/agent_pos"][:]], axis=1).astype(np.float64)
             act = g["actions"][:].astype(np.float64)
             T = len(act)
             for t in range(T):
-                if keep is not None and not keep[t]:
-                    continue
                 prev = obs[max(t - 1, 0)]
                 idx = np.minimum(np.arange(t, t + K), T - 1)
                 X.append(np.concatenate([prev, obs[t]]))
                 Y.append((act[idx] - obs[t, 28:30]).reshape(-1))
-    return np.asarray(X), np.asarray(Y)
+    plan_start = None if any(p is None for p in P) else np.concatenate(P)
+    return np.asarray(X), np.asarray(Y), plan_start
 
 
 class MLPPolicy:
@@ -173,17 +166,18 @@ def main(argv: list[str] | None = None) -> int:
     seeds = parse_seed_range(args.seeds)
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    ps = args.windows == "plan-starts"
     try:
-        X, Y = windows(args.demos, plan_starts=ps)
-        Xh, Yh = windows(args.heldout)
-    except (OSError, ValueError) as e:
-        print(f"mlp_baseline: error: {e}", file=sys.stderr)
+        X, Y, ps_train = windows(args.demos)
+        Xh, Yh, ps_held = windows(args.heldout)
+    except (OSError, KeyError) as e:
+        print(f"mlp_baseline: error: demonstrations: {e}", file=sys.stderr)
         return 2
-    try:  # the held-out plan-start windows, where the file records them (either --windows)
-        Xhp, Yhp = windows(args.heldout, plan_starts=True)
-    except ValueError:
-        Xhp, Yhp = None, None
+    if args.windows == "plan-starts":
+        if ps_train is None:
+            print(f"mlp_baseline: error: demonstrations {args.demos}: no plan_start (regenerate the file with "
+                  f"`s2r pushl demos` to use --windows plan-starts)", file=sys.stderr)
+            return 2
+        X, Y = X[ps_train], Y[ps_train]
     mx, sx = X.mean(0), X.std(0) + 1e-6
     my, sy = Y.mean(0), Y.std(0) + 1e-6
     xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
@@ -214,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "train_steps": steps,
         "first_target_error_train": first_err(X, Y),
         "first_target_error_heldout": first_err(Xh, Yh),
-        "first_target_error_heldout_plan_starts": first_err(Xhp, Yhp) if Xhp is not None else None,
+        "first_target_error_heldout_plan_starts": first_err(Xh[ps_held], Yh[ps_held]) if ps_held is not None else None,
         "seeds": args.seeds,
         "success_rate": float(np.mean([r["success"] for r in res])),
         "mean_score": float(np.mean([r["score"] for r in res])),

@@ -79,7 +79,7 @@ def test_train_cli_refuses_plan_starts_on_an_old_file(tmp_path, capsys):
     assert rc == 2 and "no plan_start" in capsys.readouterr().err
 
 
-def test_mlp_baseline_plan_start_windows_are_the_plan_start_steps(episode, tmp_path, capsys):
+def test_mlp_baseline_marks_the_plan_start_steps(episode, tmp_path, capsys):
     import importlib.util
     from pathlib import Path
 
@@ -88,14 +88,11 @@ def test_mlp_baseline_plan_start_windows_are_the_plan_start_steps(episode, tmp_p
     mb = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mb)
     write_demos(tmp_path / "d.hdf5", [episode], expert="expert")
-    X, Y = mb.windows(tmp_path / "d.hdf5")
-    Xp, Yp = mb.windows(tmp_path / "d.hdf5", plan_starts=True)
-    ps = episode["plan_start"].astype(bool)
-    assert len(X) == len(ps) and len(Xp) == int(ps.sum())
-    assert np.array_equal(Xp, X[ps]) and np.array_equal(Yp, Y[ps])
+    X, Y, ps = mb.windows(tmp_path / "d.hdf5")
+    assert len(X) == len(Y) == len(episode["actions"])
+    assert np.array_equal(ps, episode["plan_start"].astype(bool))
     old = write_synthetic_demos(tmp_path / "old.hdf5")
-    with pytest.raises(ValueError, match="no plan_start"):
-        mb.windows(old, plan_starts=True)
+    assert mb.windows(old)[2] is None
     assert mb.main(["--demos", str(old), "--heldout", str(old), "--windows", "plan-starts"]) == 2
     assert "no plan_start" in capsys.readouterr().err
 
