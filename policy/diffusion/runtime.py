@@ -92,6 +92,20 @@ class DiffusionPolicy:
         self.queue = []
         self.generator.manual_seed(self.seed if seed is None else int(seed))
 
+    def prime(self, observations: Any) -> None:
+        """Start a takeover: forget the plan and set the history to the observations (k, 30)
+        seen before the current one, oldest first, sim units (the last ``T_s - 1`` are kept;
+        fewer are padded with the oldest, as at an episode's start). The next :meth:`act`
+        appends the current observation and plans."""
+        obs = np.asarray(observations, dtype=np.float32).reshape(-1, self.cfg.state_dim)
+        self.history.clear()
+        self.queue = []
+        need = self.cfg.T_s - 1
+        if need and len(obs):
+            kept = list(obs[-need:])
+            for o in [kept[0]] * (need - len(kept)) + kept:
+                self.history.append(o)
+
     def act(self, obs: Any, env: Any = None) -> np.ndarray:
         """Observation (30,) in sim units -> pusher target (u, v) in sim units."""
         o = np.asarray(obs, dtype=np.float32).reshape(-1)

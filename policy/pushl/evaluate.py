@@ -106,9 +106,32 @@ def run_episode(
     If ``frames`` is a list, an RGB frame is appended after reset and after every step.
     """
     env = env or PushLEnv()
-    obs, info = env.reset(seed=seed, state=init_state)
-    init = np.asarray(info["init_state"], dtype=float)
+    _, info = env.reset(seed=seed, state=init_state)
     policy.reset()
+    return continue_episode(policy, env, max_steps=max_steps, frames=frames, render_size=render_size,
+                            init_state=info["init_state"])
+
+
+def continue_episode(
+    policy: Policy,
+    env: PushLEnv,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    frames: list | None = None,
+    render_size: int = 256,
+    init_state: ArrayLike | None = None,
+) -> EpisodeResult:
+    """Let ``policy`` act from ``env``'s current state (a reset, or a state reached by other
+    actions: a takeover) for at most ``max_steps`` more steps; stop on success.
+
+    The policy is not reset here (:func:`run_episode` does; a takeover may have primed its
+    history). The result's first state is ``env``'s state now; its ``init_state`` is
+    ``init_state`` if given (:func:`run_episode` passes the state before settling, which
+    :meth:`PushLEnv.replayed` expects), else that first state. ``steps`` counts this call's
+    steps, and ``seed`` is ``env.seed``.
+    """
+    info = env._info()
+    obs = env.observation()
+    init = np.asarray(env.get_state() if init_state is None else init_state, dtype=float).reshape(STATE_DIM)
     states, observations, actions, rewards = [info["state"]], [obs], [], []
     max_reward, success, cov = info["reward"], info["success"], info["coverage"]
     if frames is not None:
@@ -130,7 +153,7 @@ def run_episode(
             if success or len(actions) >= max_steps:
                 break
     return EpisodeResult(
-        seed=seed,
+        seed=env.seed,
         init_state=init,
         success=bool(success),
         steps=len(actions),

@@ -1,0 +1,199 @@
+"""Diagnosis: from how far along a successful demonstration can a policy finish the task?
+
+    python benchmarks/policy_handover.py --checkpoint C [--checkpoint C2 ...]
+        --demos fixtures/demos/pushl_expert_plan_starts_1119_85.hdf5 [--limit 30]
+        [--fractions 0,0.5,0.75,0.9] [--max-steps 500] [--workers 2] [--json]
+
+For each demonstration (seed order, the first ``--limit``) and each fraction f, the
+expert's own first k = round(f * T) actions are replayed (:meth:`PushLEnv.replayed`: the
+exact simulator state, contacts included), then the policy takes over with its history
+primed by the demonstration's previous observation, and acts for the rest of the episode
+(``--max-steps`` - k steps, the evaluation protocol's 500 in all). Reported per fraction:
+the success rate and mean score (the maximum reward after the takeover), the reward at the
+takeover, and the steps the policy used against the steps the demonstration still needed.
+
+The baseline is the demonstration itself: from every takeover state the expert finished
+(success 1.0, in the remaining steps shown). A policy that fails from f = 0.9 cannot place
+a nearly placed block; one that finishes from 0.75 but not from 0.5 fails earlier, at the
+second block. Use demonstrations the checkpoint was not trained on (the default file's
+seeds 1119-1222 are outside the 100 plan-start demonstrations, seeds 1000-1118).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+_POLICIES: dict[str, Any] = {}
+
+
+def takeover_step(T: int, fraction: float) -> int:
+    """The number of demonstration actions replayed before the takeover: round(f * T),
+    at most T - 1 (the policy always acts at least once from a state short of success)."""
+    return int(min(T - 1, max(0, round(fraction * T))))
+
+
+def _policy(path: str, overrides: dict[str, Any]) -> Any:
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    key = path + json.dumps(overrides, sort_keys=True)
+    if key not in _POLICIES:
+        kw = dict(overrides)
+        diffusion = {k: kw.pop(k) for k in ("sampler", "num_steps", "eta", "temperature") if k in kw}
+        _POLICIES[key] = load_policy_from_checkpoint(path, **kw, **({"diffusion": diffusion} if diffusion else {}))
+    return _POLICIES[key]
+
+
+def run_takeover(job: tuple) -> dict[str, Any]:
+    """One takeover: (checkpoint, demonstration, fraction, max_steps[, sampling overrides])
+    -> its result row (overrides: ``sampler``, ``num_steps``, ``eta``, ``temperature``,
+    ``readout``, ``action_steps``)."""
+    from policy.pushl.env import PushLEnv
+    from policy.pushl.evaluate import continue_episode
+
+    ckpt, demo, fraction, max_steps = job[:4]
+    overrides = job[4] if len(job) > 4 else {}
+    acts = np.asarray(demo["actions"], dtype=float)
+    obs = np.concatenate([demo["keypoints"], demo["agent_pos"]], axis=1)
+    T = len(acts)
+    k = takeover_step(T, fraction)
+    env = PushLEnv.replayed(demo["init_state"], acts[:k])
+    pol = _policy(ckpt, overrides)
+    pol.reset()
+    pol.prime(obs[max(0, k - 1) : k] if k else obs[:1])
+    reward_at = float(env.evaluate()["reward"])
+    r = continue_episode(pol, env, max_steps=max_steps - k)
+    return {"checkpoint": ckpt, "seed": int(demo["seed"]), "fraction": fraction, "k": k,
+            "demo_steps_left": T - k, "reward_at_takeover": reward_at, "success": r.success,
+            "steps": r.steps, "max_reward": r.max_reward, "block_left_arena": r.block_left_arena}
+
+
+def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (checkpoint, fraction): success rate, mean score, reward at the takeover, steps."""
+    out = []
+    keys = sorted({(r["checkpoint"], r["fraction"]) for r in rows}, key=lambda x: (x[0], x[1]))
+    for ck, f in keys:
+        g = [r for r in rows if r["checkpoint"] == ck and r["fraction"] == f]
+        ok = [r for r in g if r["success"]]
+        out.append({
+            "checkpoint": ck, "fraction": f, "episodes": len(g), "successes": len(ok),
+            "success_rate": len(ok) / len(g), "mean_score": float(np.mean([r["max_reward"] for r in g])),
+            "mean_reward_at_takeover": float(np.mean([r["reward_at_takeover"] for r in g])),
+            "mean_demo_steps_left": float(np.mean([r["demo_steps_left"] for r in g])),
+            "mean_steps_success": float(np.mean([r["steps"] for r in ok])) if ok else None,
+            "block_left_arena": sum(r["block_left_arena"] for r in g),
+        })
+    return out
+
+
+def parse_fractions(text: str) -> list[float]:
+    """``"0,0.5,0.9"`` -> [0.0, 0.5, 0.9]; each in [0, 1)."""
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--fractions {text!r}: expected a comma list of numbers in [0, 1)") from None
+    if not vals or any(not (0.0 <= v < 1.0) for v in vals):
+        raise argparse.ArgumentTypeError(f"--fractions {text!r}: expected a comma list of numbers in [0, 1)")
+    return vals
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", action="append", required=True, help="policy checkpoint (.pt); repeatable")
+    ap.add_argument("--demos", default=str(ROOT / "fixtures/demos/pushl_expert_plan_starts_1119_85.hdf5"),
+                    help="successful demonstrations the checkpoints were not trained on")
+    ap.add_argument("--limit", type=int, default=30, help="first N demonstrations by seed (default 30)")
+    ap.add_argument("--fractions", type=parse_fractions, default=[0.0, 0.5, 0.75, 0.9],
+                    help="takeover points, fractions of each demonstration (default 0,0.5,0.75,0.9)")
+    ap.add_argument("--max-steps", type=int, default=500, help="steps in all, demonstration's plus policy's (500)")
+    ap.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    ap.add_argument("--sampler", choices=["ddim", "ddpm"], default=None, help="sampling override")
+    ap.add_argument("--inference-steps", type=int, default=None, help="denoising steps override")
+    ap.add_argument("--eta", type=float, default=None, help="DDIM eta override, in [0, 1]")
+    ap.add_argument("--temperature", type=float, default=None, help="initial-noise temperature override, >= 0")
+    ap.add_argument("--readout", choices=["inverse", "pusher"], default=None, help="read-out override")
+    ap.add_argument("--action-steps", type=int, default=None, help="actions executed per plan override")
+    ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    args = ap.parse_args(argv)
+    from policy.pushl.demos import read_demos
+    from s2r.core.errors import S2RError
+
+    for name, v, lo in (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1), ("--workers", args.workers, 1)):
+        if v < lo:
+            print(f"error: {name} {v}: expected an integer >= {lo}", file=sys.stderr)
+            return 2
+    checks = (("--inference-steps", args.inference_steps, args.inference_steps is None or args.inference_steps >= 1,
+               "an integer >= 1"),
+              ("--eta", args.eta, args.eta is None or 0.0 <= args.eta <= 1.0, "a number in [0, 1]"),
+              ("--temperature", args.temperature, args.temperature is None or 0.0 <= args.temperature < float("inf"),
+               "a finite number >= 0"),
+              ("--action-steps", args.action_steps, args.action_steps is None or args.action_steps >= 1,
+               "an integer >= 1"))
+    for name, v, ok, want in checks:
+        if not ok:
+            print(f"error: {name} {v}: expected {want}", file=sys.stderr)
+            return 2
+    overrides = {k: v for k, v in (("sampler", args.sampler), ("num_steps", args.inference_steps), ("eta", args.eta),
+                                   ("temperature", args.temperature), ("readout", args.readout),
+                                   ("action_steps", args.action_steps)) if v is not None}
+    for c in args.checkpoint:
+        if not Path(c).is_file():
+            print(f"error: --checkpoint {c}: no such file", file=sys.stderr)
+            return 2
+    try:
+        demos, _ = read_demos(args.demos)
+    except S2RError as exc:
+        print(f"error: --demos: {exc}", file=sys.stderr)
+        return 2
+    demos = sorted(demos, key=lambda d: d["seed"])[: args.limit]
+    too_long = [d["seed"] for d in demos if len(d["actions"]) >= args.max_steps]
+    if too_long:
+        print(f"error: --max-steps {args.max_steps}: demonstrations of seeds {too_long} are that long", file=sys.stderr)
+        return 2
+    jobs = [(c, d, f, args.max_steps, overrides) for c in args.checkpoint for f in args.fractions for d in demos]
+    from tqdm import tqdm
+
+    t0 = time.time()
+    rows: list[dict[str, Any]] = []
+    bar = tqdm(total=len(jobs), desc="handover", unit="ep", dynamic_ncols=True, file=sys.stderr)
+    if args.workers == 1:
+        for j in jobs:
+            rows.append(run_takeover(j))
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(args.workers) as pool:
+            for r in pool.imap_unordered(run_takeover, jobs):
+                rows.append(r)
+                bar.update(1)
+    bar.close()
+    table = summarize(rows)
+    minutes = (time.time() - t0) / 60
+    if args.json:
+        print(json.dumps({"demos": args.demos, "episodes_per_fraction": len(demos), "minutes": minutes,
+                          "overrides": overrides, "summary": table, "rows": rows}, indent=1))
+    else:
+        print(f"{len(demos)} demonstrations of {args.demos}; baseline: the demonstration "
+              "(success 1.00 from every takeover)" + (f"; sampling overrides {overrides}" if overrides else ""))
+        print("checkpoint | fraction | success | score | reward at takeover | demo steps left | "
+              "policy steps (successes)")
+        for t in table:
+            st = f"{t['mean_steps_success']:.0f}" if t["mean_steps_success"] is not None else "-"
+            print(f"{t['checkpoint']} | {t['fraction']:.2f} | {t['success_rate']:.2f} | {t['mean_score']:.3f} | "
+                  f"{t['mean_reward_at_takeover']:.3f} | {t['mean_demo_steps_left']:.0f} | {st}")
+        print(f"({minutes:.1f} min)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,109 @@
+"""Takeovers: `continue_episode` from a reached state, `DiffusionPolicy.prime`, and the
+handover benchmark's takeover point and arguments."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from policy.diffusion.runtime import load_policy_from_checkpoint
+from policy.diffusion.trainer import train
+from policy.pushl.env import PushLEnv
+from policy.pushl.evaluate import continue_episode, run_episode
+
+from test_policy_train import FAST, TINY, write_demos  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+import policy_handover  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+class Line:
+    """A deterministic policy: the pusher's target moves +3 units in u per step."""
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs, env):
+        return np.asarray(obs[28:30]) + np.array([3.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("handover")
+    demos = write_demos(d / "demos.hdf5", episodes=2, T=25)
+    train(demos, "ours", d / "run", steps=2, batch_size=8, policy_overrides=TINY, train_overrides=FAST,
+          evaluator=None, progress=False)
+    return d / "run" / "last.pt"
+
+
+def test_an_episode_split_at_a_takeover_is_the_same_episode():
+    whole = run_episode(Line(), PushLEnv(), seed=1234, max_steps=30)
+    env = PushLEnv.replayed(whole.init_state, whole.actions[:12])
+    rest = continue_episode(Line(), env, max_steps=18)
+    assert rest.steps == 18 and whole.steps == 30
+    assert np.allclose(rest.states, whole.states[12:], atol=1e-6)
+    assert np.allclose(rest.actions, whole.actions[12:], atol=1e-6)
+    # run_episode records the state before settling (what replayed() expects); a takeover its own first state
+    assert np.allclose(rest.init_state, whole.states[12], atol=1e-9)
+
+
+def test_prime_sets_the_history_a_takeover_plans_from(ckpt):
+    pol = load_policy_from_checkpoint(ckpt)
+    o_prev, o_now = np.full(30, 100.0), np.full(30, 120.0)
+    pol.prime(o_prev[None])
+    pol.act(o_now)
+    hist = np.stack(pol.history)
+    assert hist.shape == (2, 30) and np.allclose(hist[0], 100.0) and np.allclose(hist[1], 120.0)
+    # without priming, the first observation is repeated (an episode's start)
+    pol.reset()
+    pol.act(o_now)
+    assert np.allclose(np.stack(pol.history), 120.0)
+    # priming drops a plan in progress: the next act plans again
+    n = len(pol.latencies_ms)
+    pol.prime(np.stack([o_prev, o_prev, o_prev]))
+    pol.act(o_now)
+    assert len(pol.latencies_ms) == n + 1 and np.allclose(np.stack(pol.history)[0], 100.0)
+
+
+def test_takeover_step_leaves_the_policy_at_least_one_step():
+    assert policy_handover.takeover_step(200, 0.0) == 0
+    assert policy_handover.takeover_step(200, 0.5) == 100
+    assert policy_handover.takeover_step(200, 0.999) == 199
+    assert policy_handover.takeover_step(7, 0.9) == 6
+
+
+def test_bad_fractions_and_paths_are_refused(capsys, tmp_path):
+    import argparse
+
+    assert policy_handover.parse_fractions("0, 0.5,0.9") == [0.0, 0.5, 0.9]
+    for bad in ("1.0", "-0.1", "x", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="--fractions"):
+            policy_handover.parse_fractions(bad)
+    assert policy_handover.main(["--checkpoint", str(tmp_path / "no.pt")]) == 2
+    assert "--checkpoint" in capsys.readouterr().err
+
+
+def test_a_takeover_row_from_an_episode(ckpt):
+    ep = run_episode(Line(), PushLEnv(), seed=1234, max_steps=20)
+    obs = ep.observations[:-1]
+    demo = {"seed": 1234, "init_state": ep.init_state, "actions": ep.actions,
+            "keypoints": obs[:, :28], "agent_pos": obs[:, 28:30]}
+    row = policy_handover.run_takeover((str(ckpt), demo, 0.5, 30))
+    assert row["k"] == 10 and row["demo_steps_left"] == 10
+    assert 1 <= row["steps"] <= 20 and 0.0 <= row["max_reward"] <= 1.0
+
+
+def test_summary_counts_per_checkpoint_and_fraction():
+    rows = [{"checkpoint": "a.pt", "fraction": f, "success": s, "max_reward": m, "reward_at_takeover": 0.5,
+             "demo_steps_left": 20, "steps": n, "block_left_arena": False}
+            for f, s, m, n in ((0.9, True, 1.0, 30), (0.9, False, 0.6, 50), (0.5, False, 0.4, 100))]
+    t = policy_handover.summarize(rows)
+    assert [(r["fraction"], r["episodes"], r["successes"]) for r in t] == [(0.5, 1, 0), (0.9, 2, 1)]
+    assert t[1]["success_rate"] == 0.5 and t[1]["mean_score"] == pytest.approx(0.8)
+    assert t[1]["mean_steps_success"] == 30 and t[0]["mean_steps_success"] is None
