@@ -10,7 +10,12 @@ exact simulator state, contacts included), then the policy takes over with its h
 primed by the demonstration's previous observation, and acts for the rest of the episode
 (``--max-steps`` - k steps, the evaluation protocol's 500 in all). Reported per fraction:
 the success rate and mean score (the maximum reward after the takeover), the reward at the
-takeover, and the steps the policy used against the steps the demonstration still needed.
+takeover, the steps the policy used against the steps the demonstration still needed, the
+median distance of the policy's first 8 targets from the demonstration's next 8 (sim units),
+and how many episodes ended with less summed coverage than at the takeover (the policy
+undid progress). ``--open-loop`` runs no episodes: it plans once at each takeover step from
+the demonstration's own observations and prints the median error of each planned target
+against the demonstration's, beside ``hold`` (stand still), per fraction (seconds).
 
 The baseline is the demonstration itself: from every takeover state the expert finished
 (success 1.0, in the remaining steps shown). A policy that fails from f = 0.9 cannot place
@@ -70,11 +75,15 @@ def run_takeover(job: tuple) -> dict[str, Any]:
     pol = _policy(ckpt, overrides)
     pol.reset()
     pol.prime(obs[max(0, k - 1) : k] if k else obs[:1])
-    reward_at = float(env.evaluate()["reward"])
+    at = env.evaluate()
     r = continue_episode(pol, env, max_steps=max_steps - k)
+    n = min(8, r.steps, T - k)
+    target_err = float(np.median(np.linalg.norm(r.actions[:n] - acts[k : k + n], axis=1))) if n else None
     return {"checkpoint": ckpt, "seed": int(demo["seed"]), "fraction": fraction, "k": k,
-            "demo_steps_left": T - k, "reward_at_takeover": reward_at, "success": r.success,
-            "steps": r.steps, "max_reward": r.max_reward, "block_left_arena": r.block_left_arena}
+            "demo_steps_left": T - k, "reward_at_takeover": float(at["reward"]),
+            "coverage_at_takeover": float(at["coverage"]), "final_coverage": r.final_coverage,
+            "first_targets_error": target_err, "success": r.success, "steps": r.steps,
+            "max_reward": r.max_reward, "block_left_arena": r.block_left_arena}
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -90,9 +99,50 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "mean_reward_at_takeover": float(np.mean([r["reward_at_takeover"] for r in g])),
             "mean_demo_steps_left": float(np.mean([r["demo_steps_left"] for r in g])),
             "mean_steps_success": float(np.mean([r["steps"] for r in ok])) if ok else None,
+            "median_first_targets_error": _median([r.get("first_targets_error") for r in g]),
+            "ended_below_takeover_coverage": sum(r["final_coverage"] < r["coverage_at_takeover"] - 0.01 for r in g
+                                                 if "final_coverage" in r),
             "block_left_arena": sum(r["block_left_arena"] for r in g),
         })
     return out
+
+
+def open_loop_errors(ckpt: str, demos: list[dict[str, Any]], fraction: float,
+                     overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Plan once from each demonstration's own observations at its takeover step (no
+    rollout) and compare the policy's T_a targets with the demonstration's next ones.
+
+    Returns the median error (sim units) of each of the T_a targets, and of ``hold`` (every
+    target = the pusher's current position) as the reference.
+    """
+    import torch
+
+    pol = _policy(ckpt, overrides or {})
+    W, A = [], []
+    n = pol.cfg.T_a
+    for d in demos:
+        obs = np.concatenate([d["keypoints"], d["agent_pos"]], axis=1)
+        T = len(obs)
+        if T <= n:
+            continue
+        k = min(takeover_step(T, fraction), T - n)
+        W.append(obs[max(0, k - pol.cfg.T_s + 1) : k + 1] if k >= pol.cfg.T_s - 1 else
+                 np.concatenate([np.repeat(obs[:1], pol.cfg.T_s - 1 - k, axis=0), obs[: k + 1]]))
+        A.append(d["actions"][k : k + n])
+    pol.reset()
+    with torch.inference_mode():
+        acts = pol.model.plan_actions(torch.as_tensor(np.array(W), dtype=torch.float32), pol.state_norm,
+                                      pol.action_norm, pol.generator, readout=pol.readout, **pol.sample_kw).numpy()
+    A = np.array(A)
+    err = np.linalg.norm(acts - A, axis=2)
+    hold = np.linalg.norm(np.array(W)[:, -1, None, -2:] - A, axis=2)
+    return {"checkpoint": ckpt, "fraction": fraction, "windows": len(W),
+            "target_error_median": np.median(err, axis=0).tolist(), "hold_error_median": np.median(hold, axis=0).tolist()}
+
+
+def _median(values: list[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.median(vals)) if vals else None
 
 
 def parse_fractions(text: str) -> list[float]:
@@ -122,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--temperature", type=float, default=None, help="initial-noise temperature override, >= 0")
     ap.add_argument("--readout", choices=["inverse", "pusher"], default=None, help="read-out override")
     ap.add_argument("--action-steps", type=int, default=None, help="actions executed per plan override")
+    ap.add_argument("--open-loop", action="store_true",
+                    help="no rollouts: plan once at each takeover step and print the target errors against the "
+                         "demonstration's and against holding still (seconds)")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = ap.parse_args(argv)
     from policy.pushl.demos import read_demos
@@ -159,6 +212,16 @@ def main(argv: list[str] | None = None) -> int:
     if too_long:
         print(f"error: --max-steps {args.max_steps}: demonstrations of seeds {too_long} are that long", file=sys.stderr)
         return 2
+    if args.open_loop:
+        res = [open_loop_errors(c, demos, f, overrides) for c in args.checkpoint for f in args.fractions]
+        if args.json:
+            print(json.dumps({"demos": args.demos, "overrides": overrides, "open_loop": res}, indent=1))
+        else:
+            for r in res:
+                print(f"{r['checkpoint']} | f {r['fraction']:.2f} | {r['windows']} windows | target error "
+                      + " ".join(f"{e:.1f}" for e in r["target_error_median"]) + " | hold "
+                      + " ".join(f"{e:.1f}" for e in r["hold_error_median"]))
+        return 0
     jobs = [(c, d, f, args.max_steps, overrides) for c in args.checkpoint for f in args.fractions for d in demos]
     from tqdm import tqdm
 
@@ -186,11 +249,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(demos)} demonstrations of {args.demos}; baseline: the demonstration "
               "(success 1.00 from every takeover)" + (f"; sampling overrides {overrides}" if overrides else ""))
         print("checkpoint | fraction | success | score | reward at takeover | demo steps left | "
-              "policy steps (successes)")
+              "policy steps (successes) | first-8 target error | ended below takeover coverage")
         for t in table:
             st = f"{t['mean_steps_success']:.0f}" if t["mean_steps_success"] is not None else "-"
+            te = t["median_first_targets_error"]
             print(f"{t['checkpoint']} | {t['fraction']:.2f} | {t['success_rate']:.2f} | {t['mean_score']:.3f} | "
-                  f"{t['mean_reward_at_takeover']:.3f} | {t['mean_demo_steps_left']:.0f} | {st}")
+                  f"{t['mean_reward_at_takeover']:.3f} | {t['mean_demo_steps_left']:.0f} | {st} | "
+                  f"{'-' if te is None else f'{te:.1f}'} | {t['ended_below_takeover_coverage']}")
         print(f"({minutes:.1f} min)")
     return 0
 

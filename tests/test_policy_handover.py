@@ -97,13 +97,35 @@ def test_a_takeover_row_from_an_episode(ckpt):
     row = policy_handover.run_takeover((str(ckpt), demo, 0.5, 30))
     assert row["k"] == 10 and row["demo_steps_left"] == 10
     assert 1 <= row["steps"] <= 20 and 0.0 <= row["max_reward"] <= 1.0
+    assert row["first_targets_error"] >= 0.0 and 0.0 <= row["coverage_at_takeover"] <= 1.0
+    # the same episode split by hand: the policy's first targets against the episode's own
+    assert policy_handover.run_takeover((str(ckpt), demo, 0.5, 30))["first_targets_error"] == pytest.approx(
+        row["first_targets_error"])
 
 
 def test_summary_counts_per_checkpoint_and_fraction():
     rows = [{"checkpoint": "a.pt", "fraction": f, "success": s, "max_reward": m, "reward_at_takeover": 0.5,
-             "demo_steps_left": 20, "steps": n, "block_left_arena": False}
-            for f, s, m, n in ((0.9, True, 1.0, 30), (0.9, False, 0.6, 50), (0.5, False, 0.4, 100))]
+             "demo_steps_left": 20, "steps": n, "block_left_arena": False, "coverage_at_takeover": 0.5,
+             "final_coverage": c, "first_targets_error": e}
+            for f, s, m, n, c, e in ((0.9, True, 1.0, 30, 0.95, 3.0), (0.9, False, 0.6, 50, 0.2, 9.0),
+                                     (0.5, False, 0.4, 100, 0.5, None))]
     t = policy_handover.summarize(rows)
     assert [(r["fraction"], r["episodes"], r["successes"]) for r in t] == [(0.5, 1, 0), (0.9, 2, 1)]
     assert t[1]["success_rate"] == 0.5 and t[1]["mean_score"] == pytest.approx(0.8)
     assert t[1]["mean_steps_success"] == 30 and t[0]["mean_steps_success"] is None
+    assert t[1]["median_first_targets_error"] == 6.0 and t[0]["median_first_targets_error"] is None
+    assert t[1]["ended_below_takeover_coverage"] == 1 and t[0]["ended_below_takeover_coverage"] == 0
+
+
+def test_open_loop_errors_plan_once_at_the_takeover_step(ckpt, capsys):
+    ep = run_episode(Line(), PushLEnv(), seed=1234, max_steps=20)
+    obs = ep.observations[:-1]
+    demo = {"seed": 1234, "init_state": ep.init_state, "actions": ep.actions,
+            "keypoints": obs[:, :28], "agent_pos": obs[:, 28:30]}
+    r = policy_handover.open_loop_errors(str(ckpt), [demo, demo], 0.5)
+    assert r["windows"] == 2 and len(r["target_error_median"]) == 4
+    # hold: the Line policy's targets run 3 units per step ahead of a pusher that lags them
+    k = policy_handover.takeover_step(20, 0.5)
+    want = np.linalg.norm(obs[k, 28:30] - ep.actions[k])
+    assert r["hold_error_median"][0] == pytest.approx(want)
+    assert all(e >= 0 for e in r["target_error_median"])

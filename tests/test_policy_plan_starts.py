@@ -106,3 +106,18 @@ def test_the_shipped_plan_start_demonstrations_record_their_plan_starts():
     assert int(demos.plan_start.sum()) == 7226  # 26% of the steps
     kept = WindowSampler(demos, 16, 2, 4, windows="plan-starts")
     assert 0.2 < len(kept) / len(WindowSampler(demos, 16, 2, 4)) < 0.3
+
+
+def test_the_three_plan_start_files_join_into_200_demonstrations(tmp_path):
+    from pathlib import Path
+
+    from policy.pushl.demos import merge_demo_files, read_demos
+
+    d = Path(__file__).resolve().parent.parent / "fixtures" / "demos"
+    parts = [d / f"pushl_expert_plan_starts_{n}.hdf5" for n in ("100", "1119_85", "1223_15")]
+    assert merge_demo_files(parts, tmp_path / "ps_200.hdf5") == 200
+    demos, _ = read_demos(tmp_path / "ps_200.hdf5")
+    seeds = [x["seed"] for x in demos]
+    assert seeds[0] == 1000 and seeds[-1] == 1241 and len(set(seeds)) == 200
+    assert sum(len(x["actions"]) for x in demos) == 55406
+    assert sum(int(x["plan_start"].sum()) for x in demos) == 14413
