@@ -11,11 +11,10 @@ import pytest
 import torch
 
 from policy.diffusion.runtime import load_policy_from_checkpoint
-from policy.diffusion.trainer import train
 from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import continue_episode, run_episode
 
-from test_policy_train import FAST, TINY, write_demos  # noqa: E402
+from test_policy_train import TINY, tiny_checkpoint  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 import policy_handover  # noqa: E402
@@ -35,11 +34,7 @@ class Line:
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("handover")
-    demos = write_demos(d / "demos.hdf5", episodes=2, T=25)
-    train(demos, "ours", d / "run", steps=2, batch_size=8, policy_overrides=TINY, train_overrides=FAST,
-          evaluator=None, progress=False)
-    return d / "run" / "last.pt"
+    return tiny_checkpoint(tmp_path_factory.mktemp("handover"), TINY)
 
 
 def test_an_episode_split_at_a_takeover_is_the_same_episode():

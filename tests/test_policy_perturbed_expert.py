@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from policy.diffusion.collected import load_collected
-from policy.diffusion.trainer import train
 from policy.pushl.dagger import collect
 from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import run_episode
@@ -21,7 +20,7 @@ from policy.pushl.policy import load_expert
 from s2r.cli import main
 from s2r.core.errors import ConfigError, S2RError
 
-from test_policy_train import FAST, TINY, write_demos  # noqa: E402  (tests folder is on sys.path under pytest)
+from test_policy_train import TINY, tiny_checkpoint  # noqa: E402  (tests folder is on sys.path under pytest)
 
 torch.set_num_threads(1)
 SHORT = {**TINY, "T_p": 8}
@@ -98,11 +97,7 @@ def test_bad_settings_name_the_field(kw, field):
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("perturbed")
-    demos = write_demos(d / "demos.hdf5", episodes=2, T=25)
-    train(demos, "ours", d / "run", steps=2, batch_size=8, policy_overrides=SHORT, train_overrides=FAST,
-          evaluator=None, progress=False)
-    return d / "run" / "last.pt"
+    return tiny_checkpoint(tmp_path_factory.mktemp("perturbed"), SHORT)
 
 
 def test_collect_labels_only_disturbed_steps_and_records_the_settings(ckpt, tmp_path):

@@ -42,6 +42,15 @@ def write_demos(path: Path, episodes: int = 3, T: int = 30, seed: int = 0) -> Pa
     return path
 
 
+def tiny_checkpoint(d: Path, policy_overrides: dict | None = None) -> Path:
+    """A 2-step ``ours`` run on 2 random-walk demonstrations in folder ``d``: its last.pt
+    (for tests that need any loadable checkpoint, not a trained one)."""
+    demos = write_demos(d / "demos.hdf5", episodes=2, T=25)
+    train(demos, "ours", d / "run", steps=2, batch_size=8, policy_overrides=policy_overrides or TINY,
+          train_overrides=FAST, evaluator=None, progress=False)
+    return d / "run" / "last.pt"
+
+
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory) -> Path:
     return write_demos(tmp_path_factory.mktemp("demos") / "demos.hdf5")
