@@ -20,8 +20,11 @@ against the demonstration's, beside ``hold`` (stand still), per fraction (second
 The baseline is the demonstration itself: from every takeover state the expert finished
 (success 1.0, in the remaining steps shown). A policy that fails from f = 0.9 cannot place
 a nearly placed block; one that finishes from 0.75 but not from 0.5 fails earlier, at the
-second block. Use demonstrations the checkpoint was not trained on (the default file's
-seeds 1119-1222 are outside the 100 plan-start demonstrations, seeds 1000-1118).
+second block. Use demonstrations the checkpoint was not trained on: the default file's
+seeds 1119-1222 are outside the 100 plan-start demonstrations (seeds 1000-1118), not outside
+the 200 joined ones (seeds 1000-1241; for those, ``--demos
+fixtures/demos/pushl_expert_heldout_12.hdf5``, seeds 200001-200013), or the training file
+itself to measure the fit.
 """
 
 from __future__ import annotations
@@ -74,7 +77,7 @@ def run_takeover(job: tuple) -> dict[str, Any]:
     env = PushLEnv.replayed(demo["init_state"], acts[:k])
     pol = _policy(ckpt, overrides)
     pol.reset()
-    pol.prime(obs[max(0, k - 1) : k] if k else obs[:1])
+    pol.prime(obs[:k])  # the observations before the takeover (none at k = 0: an episode's start)
     at = env.evaluate()
     r = continue_episode(pol, env, max_steps=max_steps - k)
     n = min(8, r.steps, T - k)
@@ -199,8 +202,10 @@ def main(argv: list[str] | None = None) -> int:
                                    ("temperature", args.temperature), ("readout", args.readout),
                                    ("action_steps", args.action_steps)) if v is not None}
     for c in args.checkpoint:
-        if not Path(c).is_file():
-            print(f"error: --checkpoint {c}: no such file", file=sys.stderr)
+        try:
+            _policy(c, overrides)  # read and built once here, so a bad file stops before any work
+        except S2RError as exc:
+            print(f"error: --checkpoint: {exc}", file=sys.stderr)
             return 2
     try:
         demos, _ = read_demos(args.demos)

@@ -84,6 +84,23 @@ def test_bad_fractions_and_paths_are_refused(capsys, tmp_path):
     assert "--checkpoint" in capsys.readouterr().err
 
 
+def test_bad_files_and_values_get_one_line_and_exit_2(ckpt, tmp_path, capsys):
+    bad = tmp_path / "bad.hdf5"
+    bad.write_text("not hdf5")
+    cases = [
+        (["--demos", str(bad)], "not an HDF5 file"),
+        (["--temperature", "nan"], "--temperature nan: expected a finite number >= 0"),
+        (["--limit", "0"], "--limit 0: expected an integer >= 1"),
+        (["--eta", "2"], "--eta 2.0: expected a number in [0, 1]"),
+    ]
+    for extra, msg in cases:
+        assert policy_handover.main(["--checkpoint", str(ckpt), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert msg in err and len(err.splitlines()) == 1
+    assert policy_handover.main(["--checkpoint", str(bad)]) == 2
+    assert "cannot be read as a torch checkpoint" in capsys.readouterr().err
+
+
 def test_a_takeover_row_from_an_episode(ckpt):
     ep = run_episode(Line(), PushLEnv(), seed=1234, max_steps=20)
     obs = ep.observations[:-1]

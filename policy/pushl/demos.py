@@ -306,7 +306,12 @@ def read_demos(path: str | os.PathLike) -> tuple[list[dict[str, Any]], dict[str,
     if not p.is_file():
         raise S2RError(f"demonstration file {p} does not exist")
     out = []
-    with h5py.File(p, "r") as f:
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise S2RError(f"demonstration file {p}: not an HDF5 file ({exc}); expected a robomimic file written by "
+                       "`s2r pushl demos`") from None
+    with f:
         if "data" not in f:
             raise S2RError(f"{p}: no /data group (not a robomimic demonstration file)")
         env_args = json.loads(f["data"].attrs.get("env_args", "{}"))
