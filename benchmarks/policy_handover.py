@@ -50,6 +50,11 @@ def takeover_step(T: int, fraction: float) -> int:
     return int(min(T - 1, max(0, round(fraction * T))))
 
 
+def observations(demo: dict[str, Any]) -> np.ndarray:
+    """A demonstration's observations (T, 30): keypoints then pusher, sim units."""
+    return np.concatenate([demo["keypoints"], demo["agent_pos"]], axis=1)
+
+
 def _policy(path: str, overrides: dict[str, Any]) -> Any:
     from policy.diffusion.runtime import load_policy_from_checkpoint
 
@@ -71,7 +76,7 @@ def run_takeover(job: tuple) -> dict[str, Any]:
     ckpt, demo, fraction, max_steps = job[:4]
     overrides = job[4] if len(job) > 4 else {}
     acts = np.asarray(demo["actions"], dtype=float)
-    obs = np.concatenate([demo["keypoints"], demo["agent_pos"]], axis=1)
+    obs = observations(demo)
     T = len(acts)
     k = takeover_step(T, fraction)
     env = PushLEnv.replayed(demo["init_state"], acts[:k])
@@ -102,9 +107,8 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "mean_reward_at_takeover": float(np.mean([r["reward_at_takeover"] for r in g])),
             "mean_demo_steps_left": float(np.mean([r["demo_steps_left"] for r in g])),
             "mean_steps_success": float(np.mean([r["steps"] for r in ok])) if ok else None,
-            "median_first_targets_error": _median([r.get("first_targets_error") for r in g]),
-            "ended_below_takeover_coverage": sum(r["final_coverage"] < r["coverage_at_takeover"] - 0.01 for r in g
-                                                 if "final_coverage" in r),
+            "median_first_targets_error": _median([r["first_targets_error"] for r in g]),
+            "ended_below_takeover_coverage": sum(r["final_coverage"] < r["coverage_at_takeover"] - 0.01 for r in g),
             "block_left_arena": sum(r["block_left_arena"] for r in g),
         })
     return out
@@ -124,13 +128,13 @@ def open_loop_errors(ckpt: str, demos: list[dict[str, Any]], fraction: float,
     W, A = [], []
     n = pol.cfg.T_a
     for d in demos:
-        obs = np.concatenate([d["keypoints"], d["agent_pos"]], axis=1)
+        obs = observations(d)
         T = len(obs)
         if T <= n:
             continue
         k = min(takeover_step(T, fraction), T - n)
-        W.append(obs[max(0, k - pol.cfg.T_s + 1) : k + 1] if k >= pol.cfg.T_s - 1 else
-                 np.concatenate([np.repeat(obs[:1], pol.cfg.T_s - 1 - k, axis=0), obs[: k + 1]]))
+        # the last T_s observations up to k, the first repeated before the start (as at run time)
+        W.append(obs[[max(k - j, 0) for j in range(pol.cfg.T_s - 1, -1, -1)]])
         A.append(d["actions"][k : k + n])
     pol.reset()
     with torch.inference_mode():
