@@ -1,6 +1,6 @@
 """Diagnosis: from how far along a successful demonstration can a policy finish the task?
 
-    python benchmarks/policy_handover.py --checkpoint C [--checkpoint C2 ...]
+    python benchmarks/policy_handover.py --checkpoint C [--checkpoint C2 ...] [--expert-noise 0,2,4,8]
         --demos fixtures/demos/pushl_expert_plan_starts_1119_85.hdf5 [--limit 30]
         [--fractions 0,0.5,0.75,0.9] [--max-steps 500] [--workers 2] [--json]
 
@@ -16,6 +16,12 @@ and how many episodes ended with less summed coverage than at the takeover (the 
 undid progress). ``--open-loop`` runs no episodes: it plans once at each takeover step from
 the demonstration's own observations and prints the median error of each planned target
 against the demonstration's, beside ``hold`` (stand still), per fraction (seconds).
+
+``--expert-noise 0,2,4,8`` adds one row per sigma: the state expert itself (memoryless,
+re-planned from the true state every 4 targets, as the learners plan) with each plan's
+targets shifted by one N(0, sigma^2) offset per axis (:class:`OffsetExpert`). It measures
+the precision the task asks of a learner that chooses the expert's pushes: the sigma at
+which the expert stops finishing is the plan error a learner must stay under.
 
 The baseline is the demonstration itself: from every takeover state the expert finished
 (success 1.0, in the remaining steps shown). A policy that fails from f = 0.9 cannot place
@@ -43,6 +49,40 @@ sys.path.insert(0, str(ROOT))
 
 _POLICIES: dict[str, Any] = {}
 
+#: ``--expert-noise`` rows are named ``expert+offset:<sigma>`` in place of a checkpoint path
+EXPERT_ROW = "expert+offset:"
+
+
+class OffsetExpert:
+    """The precision a learner needs: the state expert, memoryless and re-planned from the
+    true state every T_a = 4 targets as the learners are, with each plan's targets shifted
+    by one offset drawn from N(0, sigma^2 I) (sim units; median length 1.18 sigma), so its
+    plans are off as a learner's are but its choice of push is the expert's."""
+
+    uses_env = True
+
+    def __init__(self, sigma: float) -> None:
+        from policy.pushl.policy import load_expert
+
+        self.sigma, self.expert = float(sigma), load_expert("expert", replan_every=4)
+        self.rng, self.offset = np.random.default_rng(0), np.zeros(2)
+
+    def seed_episode(self, seed: int) -> None:
+        """Offsets drawn from ``seed`` (the same in every worker)."""
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        self.expert.reset()
+
+    def prime(self, observations: np.ndarray) -> None:
+        """No history: the expert plans from the state alone."""
+
+    def act(self, obs: np.ndarray, env: Any) -> np.ndarray:
+        target = self.expert.act(obs, env)
+        if self.expert.planned:  # a new plan: a new offset
+            self.offset = self.rng.normal(size=2) * self.sigma
+        return target + self.offset
+
 
 def takeover_step(T: int, fraction: float) -> int:
     """The number of demonstration actions replayed before the takeover: round(f * T),
@@ -59,6 +99,8 @@ def _policy(path: str, overrides: dict[str, Any]) -> Any:
     from policy.diffusion.runtime import load_policy_from_checkpoint
 
     key = path + json.dumps(overrides, sort_keys=True)
+    if key not in _POLICIES and path.startswith(EXPERT_ROW):
+        _POLICIES[key] = OffsetExpert(float(path[len(EXPERT_ROW):]))
     if key not in _POLICIES:
         kw = dict(overrides)
         diffusion = {k: kw.pop(k) for k in ("sampler", "num_steps", "eta", "temperature") if k in kw}
@@ -82,6 +124,8 @@ def run_takeover(job: tuple) -> dict[str, Any]:
     env = PushLEnv.replayed(demo["init_state"], acts[:k])
     pol = _policy(ckpt, overrides)
     pol.reset()
+    if hasattr(pol, "seed_episode"):
+        pol.seed_episode(int(demo["seed"]))
     pol.prime(obs[:k])  # the observations before the takeover (none at k = 0: an episode's start)
     at = env.evaluate()
     r = continue_episode(pol, env, max_steps=max_steps - k)
@@ -164,8 +208,14 @@ def parse_fractions(text: str) -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from s2r import argtypes as at
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", action="append", required=True, help="policy checkpoint (.pt); repeatable")
+    ap.add_argument("--checkpoint", action="append", default=[], help="policy checkpoint (.pt); repeatable")
+    ap.add_argument("--expert-noise", type=at.float_list(None, "offsets (sim units)"), default=[],
+                    help="also run the state expert (re-planned every 4 targets) with each plan shifted by an "
+                         "N(0, sigma^2) offset per axis, one row per sigma (sim units, comma list): the precision "
+                         "a learner needs")
     ap.add_argument("--demos", default=str(ROOT / "fixtures/demos/pushl_expert_plan_starts_1119_85.hdf5"),
                     help="successful demonstrations the checkpoints were not trained on")
     ap.add_argument("--limit", type=int, default=30, help="first N demonstrations by seed (default 30)")
@@ -186,6 +236,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from policy.pushl.demos import read_demos
     from s2r.core.errors import S2RError
+
+    if not args.checkpoint and not args.expert_noise:
+        print("error: give at least one --checkpoint or --expert-noise", file=sys.stderr)
+        return 2
+    if any(not 0.0 <= v <= 100.0 for v in args.expert_noise):
+        print(f"error: --expert-noise {args.expert_noise}: each sigma must lie in [0, 100] sim units", file=sys.stderr)
+        return 2
+    if args.open_loop and args.expert_noise:
+        print("error: --open-loop compares checkpoints' plans; run --expert-noise without it", file=sys.stderr)
+        return 2
 
     for name, v, lo in (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1), ("--workers", args.workers, 1)):
         if v < lo:
@@ -231,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
                       + " ".join(f"{e:.1f}" for e in r["target_error_median"]) + " | hold "
                       + " ".join(f"{e:.1f}" for e in r["hold_error_median"]))
         return 0
-    jobs = [(c, d, f, args.max_steps, overrides) for c in args.checkpoint for f in args.fractions for d in demos]
+    rows_of = args.checkpoint + [f"{EXPERT_ROW}{v:g}" for v in args.expert_noise]
+    jobs = [(c, d, f, args.max_steps, overrides) for c in rows_of for f in args.fractions for d in demos]
     from tqdm import tqdm
 
     t0 = time.time()

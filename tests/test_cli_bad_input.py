@@ -240,6 +240,8 @@ CASES = [
     ("train-seed", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--seed", "-2"], "--seed"),
     ("train-down-dims", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--down-dims", "a,b"],
      "--down-dims"),
+    ("train-horizon-1", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--horizon", "1"],
+     "--horizon"),
     ("train-out-file", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "{text}"], "not a folder"),
     ("train-nan-demos", ["policy", "train", "--data", "{demos_nan}", "--variant", "dp", "--out", "run"],
      "demo_1/actions holds NaN or inf"),

@@ -50,3 +50,28 @@ def test_eval_non_checkpoint_file_is_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"policy checkpoint {bad}: cannot be read as a torch checkpoint" in err
     assert len(err.strip().splitlines()) == 1  # one line, no torch traceback text
+
+
+def test_horizon_sets_the_prediction_length_of_a_new_run_only(tmp_path, capsys):
+    import torch
+
+    data = write_demos(tmp_path / "demos.hdf5", episodes=2, T=25)
+    out = tmp_path / "run"
+    args = ["policy", "train", "--data", str(data), "--variant", "ours", "--out", str(out), "--steps", "3",
+            "--batch", "8", "--down-dims", "8,16", "--eval-every", "0", "--horizon", "8"]
+    assert main(args) == 0
+    assert torch.load(out / "last.pt", weights_only=False)["policy_config"]["T_p"] == 8
+    capsys.readouterr()
+    assert main(["policy", "eval", "--checkpoint", str(out / "last.pt"), "--episodes", "1", "--max-steps", "5",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["plan_calls"] == 2
+    # the network's length cannot change on a resume
+    assert main(args[:-2] + ["--horizon", "16", "--resume"]) == 2
+    assert "T_p cannot change" in capsys.readouterr().err
+    # too short for T_s = 2, T_a = 4 and the inverse model's 2 future states; not a multiple of the levels
+    six = [str(tmp_path / "r6") if x == str(out) else x for x in args[:-1]] + ["6"]
+    assert main(six) == 2
+    assert "T_p = 6 too short" in capsys.readouterr().err
+    assert main(["policy", "train", "--data", str(data), "--variant", "dp", "--out", str(tmp_path / "r2"),
+                 "--down-dims", "8,16", "--horizon", "9"]) == 2
+    assert "T_p = 9 must be divisible by 2^1" in capsys.readouterr().err

@@ -141,3 +141,39 @@ def test_open_loop_errors_plan_once_at_the_takeover_step(ckpt, capsys):
     want = np.linalg.norm(obs[k, 28:30] - ep.actions[k])
     assert r["hold_error_median"][0] == pytest.approx(want)
     assert all(e >= 0 for e in r["target_error_median"])
+
+
+def test_offset_expert_shifts_each_plan_by_one_offset():
+    from policy.pushl.policy import load_expert
+
+    def actions(pol, steps=10):
+        env = PushLEnv()
+        obs, _ = env.reset(seed=1234)
+        pol.reset()
+        out, planned = [], []
+        for _ in range(steps):
+            a = pol.act(obs, env)
+            out.append(a)
+            planned.append(getattr(pol, "expert", pol).planned)
+            obs, *_ = env.step(a)
+        return np.array(out), planned
+
+    ref, planned = actions(load_expert("expert", replan_every=4))
+    assert planned[:5] == [True, False, False, False, True]
+    zero = policy_handover.OffsetExpert(0.0)
+    zero.seed_episode(1)
+    assert np.array_equal(actions(zero)[0], ref)  # sigma 0 is the expert
+    noisy = policy_handover.OffsetExpert(5.0)
+    noisy.seed_episode(1)
+    got, _ = actions(noisy, 1)
+    first = np.random.default_rng(1).normal(size=2) * 5.0  # the first plan's offset, from the episode seed
+    assert np.allclose(got[0] - ref[0], first)
+
+
+def test_expert_noise_arguments(capsys):
+    assert policy_handover.main([]) == 2
+    assert "at least one --checkpoint or --expert-noise" in capsys.readouterr().err
+    assert policy_handover.main(["--expert-noise", "0,-2"]) == 2
+    assert "each sigma must lie in [0, 100]" in capsys.readouterr().err
+    assert policy_handover.main(["--expert-noise", "2", "--open-loop"]) == 2
+    assert "--open-loop compares checkpoints' plans" in capsys.readouterr().err

@@ -42,6 +42,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--eval-episodes", type=at.positive_int(), default=None, help="episodes per periodic check (default 4)")
     p.add_argument("--down-dims", default=None, type=at.int_list(1, None, "channel counts"),
                    help="U-Net channels (default 64,128) (new runs only)")
+    p.add_argument("--horizon", type=at.int_in(2, 256, "a number of predicted steps"), default=None,
+                   help="prediction horizon T_p: predicted states (ours, ours-no-inv) or actions (dp) per plan, "
+                        "the T_s observed steps included (default 16, the paper's) (new runs only)")
     p.add_argument("--seed", type=at.seed, default=None, help="training RNG seed (default 0)")
     p.add_argument("--pusher-loss-weight", type=at.positive_float(), default=None,
                    help="weight of the 2 pusher entries in L_pred (state variants; default 1 = plain mean); "
@@ -184,6 +187,8 @@ def _train(args: argparse.Namespace) -> int:
     p_over: dict[str, Any] = {}
     if args.down_dims:
         p_over["unet"] = UNetConfig(down_dims=tuple(args.down_dims))
+    if args.horizon is not None:
+        p_over["T_p"] = args.horizon
     if args.pusher_loss_weight is not None:
         p_over["pusher_loss_weight"] = args.pusher_loss_weight
     for key, attr in (("input_perturbation", "input_perturbation"), ("vlb_weight", "vlb_weight"),
