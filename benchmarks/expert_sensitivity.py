@@ -228,22 +228,29 @@ def main(argv: list[str] | None = None) -> int:
            "by_eps": summary, "policy": split}
     if args.json:
         print(json.dumps(out, indent=1))
-        return 0
-    print(f"| eps (sim units) | first target: median / p90 change | largest of first {K}: median | states > 5 | "
-          f"states > 20 | decision changed |")
-    print("|---|---|---|---|---|---|")
-    for s in summary:
-        print(f"| {s['eps']:g} | {s['first_change_median']:.2f} / {s['first_change_p90']:.2f} | {s['max_change_median']:.2f} "
-              f"| {s['states_over_5']:.0%} | {s['states_over_20']:.0%} | "
-              + ", ".join(f"{k} {v}" for k, v in s["changed_decision"].items()) + " |")
+    else:
+        print(markdown(out))
+    return 0
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The results of :func:`main` (its JSON) as a Markdown table, plus the policy split."""
+    lines = [f"| eps (sim units) | first target: median / p90 change | largest of first {K}: median | states > 5 | "
+             f"states > 20 | decision changed ({result['repeats']} nudges per state) |", "|---|---|---|---|---|---|"]
+    for s in result["by_eps"]:
+        lines.append(f"| {s['eps']:g} | {s['first_change_median']:.2f} / {s['first_change_p90']:.2f} | "
+                     f"{s['max_change_median']:.2f} | {s['states_over_5']:.0%} | {s['states_over_20']:.0%} | "
+                     + ", ".join(f"{k} {v}" for k, v in s["changed_decision"].items()) + " |")
+    split = result.get("policy")
     if split:
         for name in ("stable", "sensitive"):
             g = split[name]
             if g["states"]:
-                print(f"{split['checkpoint']} where the expert is {name} at eps {args.split_eps:g} ({g['states']} states): "
-                      f"target error {' '.join(f'{v:.1f}' for v in g['target_error_median'])} | hold "
-                      f"{' '.join(f'{v:.1f}' for v in g['hold_error_median'])}")
-    return 0
+                lines.append(f"\n{split['checkpoint']} where the expert is {name} at eps {split['split_eps']:g} "
+                             f"({g['states']} states): target error "
+                             f"{' '.join(f'{v:.1f}' for v in g['target_error_median'])} | hold "
+                             f"{' '.join(f'{v:.1f}' for v in g['hold_error_median'])}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

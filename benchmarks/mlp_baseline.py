@@ -2,7 +2,8 @@
 
     python benchmarks/mlp_baseline.py --demos fixtures/demos/pushl_expert_200.hdf5
         [--model mlp|nn] [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
-        [--windows all|plan-starts] [--workers 2] [--json]
+        [--windows all|plan-starts] [--workers 2]
+        [--takeover-demos F [--takeover-fraction 0.9] [--takeover-limit 85]] [--json]
 
 An MLP (3 x 512, SiLU) maps the last two observations (s_{t-1}, s_t: 30 numbers each,
 keypoints and pusher, sim units) to the next 4 pusher targets, as offsets from the current
@@ -18,6 +19,15 @@ reports the errors of) only the windows whose current step is a plan start (``pl
 of the demonstrations file): the steps where the expert planned from the state, so their 4
 targets are a function of the state. The held-out errors are reported on both window sets
 (the plan-start one where the held-out file records ``plan_start``).
+``--takeover-demos`` also runs the takeover check of ``benchmarks/policy_handover.py``
+(replay the first fraction of each demonstration, let the learner finish) with the trained
+model; on the training file itself it measures whether the fit finishes what it was shown.
+
+The closed-loop wrapper plans every 4 steps from the last two observations, as in training.
+Until session 11 it returned 4 targets per call, so the loop called it every 4 steps and
+it planned from (s_{t-4}, s_t): every closed-loop figure of this script before that
+(lever table, sessions 6-10) was measured on inputs the model had not been trained on; the
+open-loop errors were not affected.
 The default
 seeds are outside the demonstrations' (1000 upwards) and the test seeds (100000-100049).
 """
@@ -62,15 +72,26 @@ def windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
 
 
 class MLPPolicy:
-    """Closed-loop wrapper: keeps the previous observation, returns K targets per call."""
+    """Closed-loop wrapper: one target per call, a new plan of K targets every K calls, from
+    the last two observations (s_{t-1}, s_t) as in training.
+
+    The closed loop calls :meth:`act` at every step, so the previous observation is always
+    the previous step's. (Before session 11 this wrapper returned its K targets at once, and
+    the loop then called it only every K steps: it planned from (s_{t-K}, s_t), inputs
+    it was never trained on.)"""
 
     uses_env = False
 
     def __init__(self, net, stats) -> None:
-        self.net, self.stats, self.prev = net, stats, None
+        self.net, self.stats, self.prev, self.queue = net, stats, None, []
 
     def reset(self) -> None:
-        self.prev = None
+        self.prev, self.queue = None, []
+
+    def prime(self, observations) -> None:
+        """A takeover: the observations seen before the current one (k, 30), oldest first."""
+        self.queue = []
+        self.prev = np.asarray(observations[-1], dtype=np.float64) if len(observations) else None
 
     def act(self, obs, env=None):
         import torch
@@ -78,11 +99,13 @@ class MLPPolicy:
         o = np.asarray(obs, dtype=np.float64)
         prev = o if self.prev is None else self.prev
         self.prev = o
-        mx, sx, my, sy = self.stats
-        x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
-        with torch.no_grad():
-            y = self.net(x).numpy()[0] * sy + my
-        return y.reshape(K, 2) + o[28:30]
+        if not self.queue:
+            mx, sx, my, sy = self.stats
+            x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
+            with torch.no_grad():
+                y = np.asarray(self.net(x))[0] * sy + my
+            self.queue = list(y.reshape(K, 2) + o[28:30])
+        return self.queue.pop(0)
 
 
 class NearestNeighbour:
@@ -154,12 +177,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--windows", choices=["all", "plan-starts"], default="all",
                     help="train on every demonstration step or only on plan starts (default all)")
+    ap.add_argument("--takeover-demos", type=Path, default=None,
+                    help="also run takeovers (benchmarks/policy_handover.py) from these demonstrations")
+    ap.add_argument("--takeover-fraction", type=float, default=0.9, help="takeover point, fraction of each (0.9)")
+    ap.add_argument("--takeover-limit", type=int, default=85, help="first N takeover demonstrations by seed (85)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if not (np.isfinite(args.minutes) and args.minutes > 0) or args.workers < 1:
         print("mlp_baseline: error: --minutes must be > 0 and --workers >= 1", file=sys.stderr)
         return 2
-    for p in (args.demos, args.heldout):
+    if not 0.0 <= args.takeover_fraction < 1.0 or args.takeover_limit < 1:
+        print("mlp_baseline: error: --takeover-fraction must lie in [0, 1) and --takeover-limit be >= 1", file=sys.stderr)
+        return 2
+    for p in (args.demos, args.heldout) + ((args.takeover_demos,) if args.takeover_demos else ()):
         if not p.is_file():
             print(f"mlp_baseline: error: demonstrations {p}: no such file", file=sys.stderr)
             return 2
@@ -199,6 +229,18 @@ def main(argv: list[str] | None = None) -> int:
     with mp.get_context("fork").Pool(args.workers) as pool:
         res = list(tqdm(pool.imap(_episode, [(s, state) for s in seeds]), total=len(seeds), desc=f"{args.model} closed loop",
                         unit="ep", dynamic_ncols=True))
+    takeover = None
+    if args.takeover_demos is not None:
+        sys.path.append(str(ROOT / "benchmarks"))
+        import policy_handover
+        from policy.pushl.demos import read_demos
+
+        tdemos = sorted(read_demos(args.takeover_demos)[0], key=lambda d: d["seed"])[: args.takeover_limit]
+        pol = MLPPolicy(net, state[1])
+        rows = [{"checkpoint": args.model, **policy_handover.takeover(pol, d, args.takeover_fraction, 500)}
+                for d in tqdm(tdemos, desc=f"{args.model} takeovers", unit="ep", dynamic_ncols=True)]
+        takeover = {"demos": str(args.takeover_demos), **policy_handover.summarize(rows)[0]}
+        del takeover["checkpoint"]
     out = {
         "demos": str(args.demos),
         "windows": args.windows,
@@ -213,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         "success_rate": float(np.mean([r["success"] for r in res])),
         "mean_score": float(np.mean([r["score"] for r in res])),
         "episodes_block_left_arena": int(sum(r["left_arena"] for r in res)),
+        "takeover": takeover,
     }
     print(json.dumps(out, indent=1) if args.json else
           f"{args.model.upper()} on {args.demos.name}: first-target error {out['first_target_error_train']:.1f} train / "

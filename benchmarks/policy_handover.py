@@ -112,17 +112,22 @@ def run_takeover(job: tuple) -> dict[str, Any]:
     """One takeover: (checkpoint, demonstration, fraction, max_steps[, sampling overrides])
     -> its result row (overrides: ``sampler``, ``num_steps``, ``eta``, ``temperature``,
     ``readout``, ``action_steps``)."""
+    ckpt, demo, fraction, max_steps = job[:4]
+    overrides = job[4] if len(job) > 4 else {}
+    return {"checkpoint": ckpt, **takeover(_policy(ckpt, overrides), demo, fraction, max_steps)}
+
+
+def takeover(pol: Any, demo: dict[str, Any], fraction: float, max_steps: int) -> dict[str, Any]:
+    """Replay the first round(f T) actions of ``demo``, prime ``pol`` (any policy with
+    ``reset`` / ``prime`` / ``act``) with the observations before, let it finish; the row."""
     from policy.pushl.env import PushLEnv
     from policy.pushl.evaluate import continue_episode
 
-    ckpt, demo, fraction, max_steps = job[:4]
-    overrides = job[4] if len(job) > 4 else {}
     acts = np.asarray(demo["actions"], dtype=float)
     obs = observations(demo)
     T = len(acts)
     k = takeover_step(T, fraction)
     env = PushLEnv.replayed(demo["init_state"], acts[:k])
-    pol = _policy(ckpt, overrides)
     pol.reset()
     if hasattr(pol, "seed_episode"):
         pol.seed_episode(int(demo["seed"]))
@@ -131,7 +136,7 @@ def run_takeover(job: tuple) -> dict[str, Any]:
     r = continue_episode(pol, env, max_steps=max_steps - k)
     n = min(8, r.steps, T - k)
     target_err = float(np.median(np.linalg.norm(r.actions[:n] - acts[k : k + n], axis=1))) if n else None
-    return {"checkpoint": ckpt, "seed": int(demo["seed"]), "fraction": fraction, "k": k,
+    return {"seed": int(demo["seed"]), "fraction": fraction, "k": k,
             "demo_steps_left": T - k, "reward_at_takeover": float(at["reward"]),
             "coverage_at_takeover": float(at["coverage"]), "final_coverage": r.final_coverage,
             "first_targets_error": target_err, "success": r.success, "steps": r.steps,

@@ -48,6 +48,8 @@ def test_a_zero_nudge_changes_no_plan_and_a_large_one_does():
     assert s0["first_change_median"] == 0.0 and s0["states_over_5"] == 0.0
     assert s0["changed_decision"] == {"same decision": 3}
     assert s20["max_change_median"] > 5.0  # a block moved 20 units is planned for differently
+    md = es.markdown({"repeats": 1, "by_eps": [s0, s20], "policy": None})
+    assert "| 0 | 0.00 / 0.00 | 0.00 | 0% | 0% | same decision 3 |" in md.splitlines()
 
 
 def test_bad_arguments_are_one_line(capsys):
