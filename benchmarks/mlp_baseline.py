@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 K = 4  # targets per prediction (T_a)
 
 
-def windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def windows(path: Path, targets: str = "offset") -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(inputs (N, 60), targets (N, 2K), plan starts (N,) bool) from every step of every
     demonstration; the plan-start mask (the steps where the expert planned from the state)
     is None when the file does not record ``/data/demo_<i>/plan_start``."""
@@ -66,7 +66,7 @@ def windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
                 prev = obs[max(t - 1, 0)]
                 idx = np.minimum(np.arange(t, t + K), T - 1)
                 X.append(np.concatenate([prev, obs[t]]))
-                Y.append((act[idx] - obs[t, 28:30]).reshape(-1))
+                Y.append((act[idx] - (obs[t, 28:30] if targets == "offset" else 0.0)).reshape(-1))
     plan_start = None if any(p is None for p in P) else np.concatenate(P)
     return np.asarray(X), np.asarray(Y), plan_start
 
@@ -82,8 +82,9 @@ class MLPPolicy:
 
     uses_env = False
 
-    def __init__(self, net, stats) -> None:
+    def __init__(self, net, stats, offset: bool = True) -> None:
         self.net, self.stats, self.prev, self.queue = net, stats, None, []
+        self.offset = offset  # targets are offsets from the current pusher (else absolute)
 
     def reset(self) -> None:
         self.prev, self.queue = None, []
@@ -104,7 +105,7 @@ class MLPPolicy:
             x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
             with torch.no_grad():
                 y = np.asarray(self.net(x))[0] * sy + my
-            self.queue = list(y.reshape(K, 2) + o[28:30])
+            self.queue = list(y.reshape(K, 2) + (o[28:30] if self.offset else 0.0))
         return self.queue.pop(0)
 
 
@@ -156,8 +157,8 @@ def _episode(args):
     from policy.pushl.evaluate import run_episode
 
     torch.set_num_threads(1)
-    net, stats = state
-    r = run_episode(MLPPolicy(net, stats), seed=seed, max_steps=500)
+    net, stats, offset = state
+    r = run_episode(MLPPolicy(net, stats, offset), seed=seed, max_steps=500)
     return {"seed": seed, "success": r.success, "score": r.max_reward, "left_arena": r.block_left_arena}
 
 
@@ -177,8 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--windows", choices=["all", "plan-starts"], default="all",
                     help="train on every demonstration step or only on plan starts (default all)")
-    ap.add_argument("--takeover-demos", type=Path, default=None,
-                    help="also run takeovers (benchmarks/policy_handover.py) from these demonstrations")
+    ap.add_argument("--targets", choices=["offset", "absolute"], default="offset",
+                    help="regress the 4 targets as offsets from the current pusher (default) or as absolute "
+                         "positions (what the diffusion policies predict)")
+    ap.add_argument("--takeover-demos", type=Path, action="append", default=[],
+                    help="also run takeovers (benchmarks/policy_handover.py) from these demonstrations; repeatable")
     ap.add_argument("--takeover-fraction", type=float, default=0.9, help="takeover point, fraction of each (0.9)")
     ap.add_argument("--takeover-limit", type=int, default=85, help="first N takeover demonstrations by seed (85)")
     ap.add_argument("--json", action="store_true")
@@ -189,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.0 <= args.takeover_fraction < 1.0 or args.takeover_limit < 1:
         print("mlp_baseline: error: --takeover-fraction must lie in [0, 1) and --takeover-limit be >= 1", file=sys.stderr)
         return 2
-    for p in (args.demos, args.heldout) + ((args.takeover_demos,) if args.takeover_demos else ()):
+    for p in (args.demos, args.heldout, *args.takeover_demos):
         if not p.is_file():
             print(f"mlp_baseline: error: demonstrations {p}: no such file", file=sys.stderr)
             return 2
@@ -197,8 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(0)
     torch.set_num_threads(1)
     try:
-        X, Y, ps_train = windows(args.demos)
-        Xh, Yh, ps_held = windows(args.heldout)
+        X, Y, ps_train = windows(args.demos, args.targets)
+        Xh, Yh, ps_held = windows(args.heldout, args.targets)
     except (OSError, KeyError) as e:
         print(f"mlp_baseline: error: demonstrations: {e}", file=sys.stderr)
         return 2
@@ -225,25 +229,28 @@ def main(argv: list[str] | None = None) -> int:
 
     import multiprocessing as mp
 
-    state = (net, (mx, sx, my, sy))
+    state = (net, (mx, sx, my, sy), args.targets == "offset")
     with mp.get_context("fork").Pool(args.workers) as pool:
         res = list(tqdm(pool.imap(_episode, [(s, state) for s in seeds]), total=len(seeds), desc=f"{args.model} closed loop",
                         unit="ep", dynamic_ncols=True))
-    takeover = None
-    if args.takeover_demos is not None:
+    takeover = []
+    if args.takeover_demos:
         sys.path.append(str(ROOT / "benchmarks"))
         import policy_handover
         from policy.pushl.demos import read_demos
 
-        tdemos = sorted(read_demos(args.takeover_demos)[0], key=lambda d: d["seed"])[: args.takeover_limit]
-        pol = MLPPolicy(net, state[1])
-        rows = [{"checkpoint": args.model, **policy_handover.takeover(pol, d, args.takeover_fraction, 500)}
-                for d in tqdm(tdemos, desc=f"{args.model} takeovers", unit="ep", dynamic_ncols=True)]
-        takeover = {"demos": str(args.takeover_demos), **policy_handover.summarize(rows)[0]}
-        del takeover["checkpoint"]
+        pol = MLPPolicy(net, state[1], state[2])
+        for path in args.takeover_demos:
+            tdemos = sorted(read_demos(path)[0], key=lambda d: d["seed"])[: args.takeover_limit]
+            rows = [{"checkpoint": args.model, **policy_handover.takeover(pol, d, args.takeover_fraction, 500)}
+                    for d in tqdm(tdemos, desc=f"{args.model} takeovers", unit="ep", dynamic_ncols=True)]
+            row = {"demos": str(path), **policy_handover.summarize(rows)[0]}
+            del row["checkpoint"]
+            takeover.append(row)
     out = {
         "demos": str(args.demos),
         "windows": args.windows,
+        "targets": args.targets,
         "train_windows": len(X),
         "model": args.model,
         "train_minutes": args.minutes if args.model == "mlp" else 0.0,
