@@ -1,0 +1,48 @@
+"""The one-step denoising diagnosis: shapes, the noise it adds, and its refusals."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from policy.diffusion.runtime import load_policy_from_checkpoint
+from policy.pushl.demos import read_demos
+
+from test_policy_train import TINY, tiny_checkpoint  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.append(str(ROOT / "benchmarks"))
+import policy_denoise  # noqa: E402
+
+torch.set_num_threads(1)
+DEMOS = ROOT / "fixtures/demos/pushl_expert_plan_starts_1223_15.hdf5"
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    return tiny_checkpoint(tmp_path_factory.mktemp("denoise"), TINY)
+
+
+def test_noise_grows_with_t_and_every_error_is_reported(ckpt):
+    pol = load_policy_from_checkpoint(ckpt)
+    demos = read_demos(DEMOS)[0][:3]
+    res = policy_denoise.denoise_errors(pol, demos, 0.9, [1, 50, 99])
+    assert res["windows"] == 3 and [r["t"] for r in res["by_t"]] == [1, 50, 99]
+    noise = [r["input_noise_pusher"][0] for r in res["by_t"]]
+    assert noise[0] < noise[1] < noise[2]  # the cosine schedule's noise, in sim units
+    for r in res["by_t"]:
+        assert len(r["pusher_error"]) == len(r["action_error"]) == policy_denoise.N
+        assert all(e >= 0 for e in r["pusher_error"] + r["action_error"])
+    assert len(res["inverse_on_true_states"]) == policy_denoise.N
+
+
+def test_refusals_are_one_line(ckpt, capsys):
+    assert policy_denoise.main(["--checkpoint", str(ckpt), "--demos", str(DEMOS), "--t", "100"]) == 2
+    assert "--t 100: the checkpoint's diffusion has steps 0..99" in capsys.readouterr().err
+    assert policy_denoise.main(["--checkpoint", str(ROOT / "nope.pt")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert policy_denoise.main(["--checkpoint", str(ckpt), "--demos", str(ROOT / "README.md")]) == 2
+    assert "not an HDF5 file" in capsys.readouterr().err
