@@ -55,3 +55,17 @@ def test_a_nearest_neighbour_on_its_own_demonstration_finishes_it_from_a_takeove
     # the lookup returns the demonstration's own next targets, so it replays the demonstration
     assert row["success"] and row["steps"] == row["demo_steps_left"]
     assert row["first_targets_error"] < 1e-3
+
+
+def test_bad_takeover_arguments_are_one_line(tmp_path, capsys):
+    import pytest
+
+    assert mb.main(["--takeover-fraction", "1.0"]) == 2
+    assert "--takeover-fraction must lie in [0, 1)" in capsys.readouterr().err
+    assert mb.main(["--takeover-limit", "0"]) == 2
+    assert "--takeover-limit be >= 1" in capsys.readouterr().err
+    assert mb.main(["--takeover-demos", str(tmp_path / "none.hdf5")]) == 2
+    assert "none.hdf5: no such file" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        mb.main(["--targets", "polar"])
+    assert e.value.code == 2 and "invalid choice: 'polar'" in capsys.readouterr().err

@@ -175,5 +175,8 @@ def test_expert_noise_arguments(capsys):
     assert "at least one --checkpoint or --expert-noise" in capsys.readouterr().err
     assert policy_handover.main(["--expert-noise", "0,-2"]) == 2
     assert "each sigma must lie in [0, 100]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        policy_handover.main(["--expert-noise", "0,nan"])
+    assert e.value.code == 2 and "--expert-noise" in capsys.readouterr().err
     assert policy_handover.main(["--expert-noise", "2", "--open-loop"]) == 2
     assert "--open-loop compares checkpoints' plans" in capsys.readouterr().err
