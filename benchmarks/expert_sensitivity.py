@@ -116,7 +116,8 @@ def measure(demos: list[dict[str, Any]], states: int, eps_list: list[float], rep
         if "plan_start" not in d:
             from s2r.core.errors import S2RError
 
-            raise S2RError(f"demonstration seed {d['seed']}: no plan_start (regenerate the file with `s2r pushl demos`)")
+            raise S2RError(f"demonstration seed {d['seed']}: no plan_start "
+                           "(regenerate the file with `s2r pushl demos`)")
         obs, acts = observations(d), np.asarray(d["actions"], dtype=float)
         T = len(acts)
         ps = np.flatnonzero(d["plan_start"])
@@ -168,18 +169,16 @@ def summarize(rows: list[dict[str, Any]], eps_list: list[float]) -> list[dict[st
 def policy_split(checkpoint: str, rows: list[dict[str, Any]], split_eps: float) -> dict[str, Any]:
     """The policy's open-loop target errors (median per target, sim units) at the states
     where the expert is stable at ``split_eps`` and where it is sensitive, beside hold."""
-    import torch
-
     from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    sys.path.append(str(ROOT / "benchmarks"))
+    from policy_handover import plan_windows
 
     pol = load_policy_from_checkpoint(checkpoint)
     W = np.array([r["obs"][-pol.cfg.T_s:] for r in rows], dtype=np.float32)
     A = np.array([r["actions"] for r in rows])
     n = min(pol.cfg.T_a, K)
-    pol.reset()
-    with torch.inference_mode():
-        acts = pol.model.plan_actions(torch.as_tensor(W), pol.state_norm, pol.action_norm, pol.generator,
-                                      readout=pol.readout, **pol.sample_kw).numpy()[:, :n]
+    acts = plan_windows(pol, W)[:, :n]
     err = np.linalg.norm(acts - A[:, :n], axis=2)
     hold = np.linalg.norm(W[:, -1, None, -2:] - A[:, :n], axis=2)
     worst = np.array([max(r["max"] for r in row["by_eps"][split_eps]) for row in rows])
@@ -202,8 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eps", type=at.float_list(None, "nudge sizes (sim units)"), default=[0.0, 0.5, 1.0, 2.0],
                     help="nudge sizes, sim units, comma list (default 0,0.5,1,2)")
     ap.add_argument("--repeats", type=at.int_in(1, 100, "a number of nudges"), default=2)
-    ap.add_argument("--checkpoint", default=None, help="also split this policy's open-loop error by the expert's stability")
-    ap.add_argument("--split-eps", type=float, default=1.0, help="the eps (one of --eps) that splits stable / sensitive")
+    ap.add_argument("--checkpoint", default=None,
+                    help="also split this policy's open-loop error by the expert's stability")
+    ap.add_argument("--split-eps", type=float, default=1.0,
+                    help="the eps (one of --eps) that splits stable / sensitive")
     ap.add_argument("--seed", type=at.seed, default=0, help="state picks and nudges")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args(argv)
@@ -211,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         if any(not (0.0 <= e <= 50.0) for e in args.eps):
             raise S2RError(f"--eps {args.eps}: each nudge must lie in [0, 50] sim units")
         if args.checkpoint is not None and args.split_eps not in args.eps:
-            raise S2RError(f"--split-eps {args.split_eps:g}: must be one of --eps ({', '.join(f'{e:g}' for e in args.eps)})")
+            given = ", ".join(f"{e:g}" for e in args.eps)
+            raise S2RError(f"--split-eps {args.split_eps:g}: must be one of --eps ({given})")
         if args.checkpoint is not None and not Path(args.checkpoint).is_file():
             raise S2RError(f"checkpoint {args.checkpoint}: no such file")
         from policy.pushl.demos import read_demos

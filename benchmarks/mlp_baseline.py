@@ -2,8 +2,8 @@
 
     python benchmarks/mlp_baseline.py --demos fixtures/demos/pushl_expert_200.hdf5
         [--model mlp|nn] [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
-        [--windows all|plan-starts] [--workers 2]
-        [--takeover-demos F [--takeover-fraction 0.9] [--takeover-limit 85]] [--json]
+        [--windows all|plan-starts] [--targets offset|absolute] [--workers 2]
+        [--takeover-demos F [--takeover-demos F2 ...] [--takeover-fraction 0.9] [--takeover-limit 85]] [--json]
 
 An MLP (3 x 512, SiLU) maps the last two observations (s_{t-1}, s_t: 30 numbers each,
 keypoints and pusher, sim units) to the next 4 pusher targets, as offsets from the current
@@ -191,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         print("mlp_baseline: error: --minutes must be > 0 and --workers >= 1", file=sys.stderr)
         return 2
     if not 0.0 <= args.takeover_fraction < 1.0 or args.takeover_limit < 1:
-        print("mlp_baseline: error: --takeover-fraction must lie in [0, 1) and --takeover-limit be >= 1", file=sys.stderr)
+        print("mlp_baseline: error: --takeover-fraction must lie in [0, 1) and --takeover-limit be >= 1",
+              file=sys.stderr)
         return 2
     for p in (args.demos, args.heldout, *args.takeover_demos):
         if not p.is_file():
@@ -268,6 +269,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.model.upper()} on {args.demos.name}: first-target error {out['first_target_error_train']:.1f} train / "
           f"{out['first_target_error_heldout']:.1f} held-out (sim units); closed loop {out['success_rate']:.2f} "
           f"success, score {out['mean_score']:.3f} on seeds {args.seeds}")
+    if not args.json:
+        for t in takeover:
+            print(f"takeovers from f = {t['fraction']:g} of {t['demos']}: {t['successes']}/{t['episodes']} finished, "
+                  f"score {t['mean_score']:.3f}, {t['ended_below_takeover_coverage']} ended below the takeover "
+                  "coverage")
     return 0
 
 

@@ -171,8 +171,6 @@ def open_loop_errors(ckpt: str, demos: list[dict[str, Any]], fraction: float,
     Returns the median error (sim units) of each of the T_a targets, and of ``hold`` (every
     target = the pusher's current position) as the reference.
     """
-    import torch
-
     pol = _policy(ckpt, overrides or {})
     W, A = [], []
     n = pol.cfg.T_a
@@ -185,15 +183,24 @@ def open_loop_errors(ckpt: str, demos: list[dict[str, Any]], fraction: float,
         # the last T_s observations up to k, the first repeated before the start (as at run time)
         W.append(obs[[max(k - j, 0) for j in range(pol.cfg.T_s - 1, -1, -1)]])
         A.append(d["actions"][k : k + n])
-    pol.reset()
-    with torch.inference_mode():
-        acts = pol.model.plan_actions(torch.as_tensor(np.array(W), dtype=torch.float32), pol.state_norm,
-                                      pol.action_norm, pol.generator, readout=pol.readout, **pol.sample_kw).numpy()
+    acts = plan_windows(pol, np.array(W))
     A = np.array(A)
     err = np.linalg.norm(acts - A, axis=2)
     hold = np.linalg.norm(np.array(W)[:, -1, None, -2:] - A, axis=2)
     return {"checkpoint": ckpt, "fraction": fraction, "windows": len(W),
             "target_error_median": np.median(err, axis=0).tolist(), "hold_error_median": np.median(hold, axis=0).tolist()}
+
+
+def plan_windows(pol: Any, windows: np.ndarray) -> np.ndarray:
+    """One batched plan of a loaded diffusion policy from observation windows (B, T_s, 30),
+    sim units -> its T_a targets (B, T_a, 2), sim units (the policy's read-out and sampling;
+    its noise generator restarts from the policy's seed)."""
+    import torch
+
+    pol.reset()
+    with torch.inference_mode():
+        return pol.model.plan_actions(torch.as_tensor(windows, dtype=torch.float32), pol.state_norm, pol.action_norm,
+                                      pol.generator, readout=pol.readout, **pol.sample_kw).numpy()
 
 
 def _median(values: list[float | None]) -> float | None:
