@@ -146,13 +146,18 @@ def measure(demos: list[dict[str, Any]], states: int, eps_list: list[float], rep
     return rows
 
 
+def worst_changes(rows: list[dict[str, Any]], eps: float) -> np.ndarray:
+    """Per state (S,): the largest change of its first K targets over its nudges of size eps."""
+    return np.array([max(r["max"] for r in row["by_eps"][eps]) for row in rows])
+
+
 def summarize(rows: list[dict[str, Any]], eps_list: list[float]) -> list[dict[str, Any]]:
     """Per eps: medians / p90 of the changes, sensitive shares and decision counts."""
     out = []
     for eps in eps_list:
         reps = [r for row in rows for r in row["by_eps"][eps]]
         first = np.array([r["first"] for r in reps])
-        worst = np.array([max(r["max"] for r in row["by_eps"][eps]) for row in rows])
+        worst = worst_changes(rows, eps)
         counts: dict[str, int] = {}
         for r in reps:
             counts[r["changed"]] = counts.get(r["changed"], 0) + 1
@@ -181,7 +186,7 @@ def policy_split(checkpoint: str, rows: list[dict[str, Any]], split_eps: float) 
     acts = plan_windows(pol, W)[:, :n]
     err = np.linalg.norm(acts - A[:, :n], axis=2)
     hold = np.linalg.norm(W[:, -1, None, -2:] - A[:, :n], axis=2)
-    worst = np.array([max(r["max"] for r in row["by_eps"][split_eps]) for row in rows])
+    worst = worst_changes(rows, split_eps)
     out: dict[str, Any] = {"checkpoint": checkpoint, "split_eps": split_eps}
     for name, m in (("stable", worst <= SENSITIVE), ("sensitive", worst > SENSITIVE)):
         out[name] = {"states": int(m.sum()),

@@ -43,17 +43,14 @@ def denoise_errors(pol: Any, demos: list[dict[str, Any]], fraction: float, ts: l
     :class:`policy.diffusion.runtime.DiffusionPolicy`) at the takeover windows of ``demos``."""
     import torch
 
-    from policy_handover import observations, takeover_step
+    from policy_handover import observations, takeover_window
 
     m, cfg = pol.model, pol.model.cfg
     D, first, pi = m.diffusion, cfg.T_s - 1, cfg.pusher_index
     windows, acts = [], []
     for d in demos:
-        obs = observations(d)
-        T = len(obs)
-        k = min(takeover_step(T, fraction), T - cfg.T_a)
-        idx = np.clip(np.arange(k - first, k - first + cfg.T_p), 0, T - 1)
-        windows.append(obs[idx])
+        w, k = takeover_window(observations(d), fraction, cfg.T_s, cfg.T_a, cfg.T_p)
+        windows.append(w)
         acts.append(np.asarray(d["actions"])[k : k + N])
     x0 = pol.state_norm.normalize(torch.as_tensor(np.array(windows), dtype=torch.float32))
     A = np.array(acts)

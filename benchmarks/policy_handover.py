@@ -90,6 +90,20 @@ def takeover_step(T: int, fraction: float) -> int:
     return int(min(T - 1, max(0, round(fraction * T))))
 
 
+def takeover_window(obs: np.ndarray, fraction: float, T_s: int, T_a: int, length: int) -> tuple[np.ndarray, int]:
+    """(the ``length`` observations (length, 30) from ``k - T_s + 1``, clipped to the
+    demonstration as a training window is (:func:`policy.diffusion.dataset.window_indices`),
+    the planning step k = round(f T), at most T - T_a) of a demonstration's observations
+    ``obs`` (T, 30): the window a policy plans from at the takeover (``length`` = T_s) or
+    the whole window it is trained to predict (``length`` = T_p)."""
+    from policy.diffusion.dataset import window_indices
+
+    T = len(obs)
+    k = min(takeover_step(T, fraction), T - T_a)
+    idx, _ = window_indices(np.array([k - T_s + 1]), np.array([0]), np.array([T - 1]), length)
+    return obs[idx[0]], k
+
+
 def observations(demo: dict[str, Any]) -> np.ndarray:
     """A demonstration's observations (T, 30): keypoints then pusher, sim units."""
     return np.concatenate([demo["keypoints"], demo["agent_pos"]], axis=1)
@@ -179,9 +193,9 @@ def open_loop_errors(ckpt: str, demos: list[dict[str, Any]], fraction: float,
         T = len(obs)
         if T <= n:
             continue
-        k = min(takeover_step(T, fraction), T - n)
         # the last T_s observations up to k, the first repeated before the start (as at run time)
-        W.append(obs[[max(k - j, 0) for j in range(pol.cfg.T_s - 1, -1, -1)]])
+        w, k = takeover_window(obs, fraction, pol.cfg.T_s, n, pol.cfg.T_s)
+        W.append(w)
         A.append(d["actions"][k : k + n])
     acts = plan_windows(pol, np.array(W))
     A = np.array(A)

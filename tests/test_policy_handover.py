@@ -180,3 +180,11 @@ def test_expert_noise_arguments(capsys):
     assert e.value.code == 2 and "--expert-noise" in capsys.readouterr().err
     assert policy_handover.main(["--expert-noise", "2", "--open-loop"]) == 2
     assert "--open-loop compares checkpoints' plans" in capsys.readouterr().err
+
+
+def test_takeover_window_is_clipped_to_the_demonstration_as_a_training_window():
+    obs = np.arange(10, dtype=float)[:, None] * np.ones((1, 30))
+    w, k = policy_handover.takeover_window(obs, 0.0, 2, 4, 2)
+    assert k == 0 and w[:, 0].tolist() == [0.0, 0.0]  # the first observation repeated at the start
+    w, k = policy_handover.takeover_window(obs, 0.9, 2, 4, 8)
+    assert k == 6 and w[:, 0].tolist() == [5.0, 6.0, 7.0, 8.0, 9.0, 9.0, 9.0, 9.0]  # k <= T - T_a, end repeated
