@@ -52,18 +52,20 @@ def denoise_errors(pol: Any, demos: list[dict[str, Any]], fraction: float, ts: l
         w, k = takeover_window(observations(d), fraction, cfg.T_s, cfg.T_a, cfg.T_p)
         windows.append(w)
         acts.append(np.asarray(d["actions"])[k : k + N])
-    x0 = pol.state_norm.normalize(torch.as_tensor(np.array(windows), dtype=torch.float32))
+    s0 = pol.state_norm.normalize(torch.as_tensor(np.array(windows), dtype=torch.float32))
+    x0 = m.to_diffused(s0)  # what the U-Net diffuses (relative to the current state where so trained)
     A = np.array(acts)
-    cond, known = m._cond(x0[:, : cfg.T_s]), m._known_mask(len(x0))
+    obs = s0[:, : cfg.T_s]
+    cond, known = m._cond(obs), m._known_mask(len(x0))
     gen = torch.Generator().manual_seed(seed)
 
-    def read_out(states: torch.Tensor) -> np.ndarray:
-        win = m.inverse.windows(states)
+    def read_out(x: torch.Tensor) -> np.ndarray:
+        win = m.inverse.windows(m.from_diffused(x, obs))
         j0 = first - (cfg.inverse.T_h - 1)
         return pol.action_norm.unnormalize(m.inverse(win[:, j0 : j0 + N])).numpy()
 
-    def pusher(states: torch.Tensor) -> np.ndarray:
-        return pol.state_norm.unnormalize(states).numpy()[:, first + 1 : first + 1 + N, pi : pi + 2]
+    def pusher(x: torch.Tensor) -> np.ndarray:
+        return pol.state_norm.unnormalize(m.from_diffused(x, obs)).numpy()[:, first + 1 : first + 1 + N, pi : pi + 2]
 
     def med(err: np.ndarray) -> list[float]:
         return [float(v) for v in np.median(err, axis=0)]

@@ -240,6 +240,8 @@ CASES = [
     ("train-seed", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--seed", "-2"], "--seed"),
     ("train-down-dims", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--down-dims", "a,b"],
      "--down-dims"),
+    ("train-cond-encoder-0", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
+                              "--cond-encoder", "64,0"], "--cond-encoder"),
     ("train-horizon-1", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--horizon", "1"],
      "--horizon"),
     ("train-out-file", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "{text}"], "not a folder"),

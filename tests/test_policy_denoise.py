@@ -46,3 +46,19 @@ def test_refusals_are_one_line(ckpt, capsys):
     assert "no such file" in capsys.readouterr().err
     assert policy_denoise.main(["--checkpoint", str(ckpt), "--demos", str(ROOT / "README.md")]) == 2
     assert "not an HDF5 file" in capsys.readouterr().err
+
+
+def test_relative_states_are_measured_in_absolute_sim_units(tmp_path):
+    """A relative-states checkpoint is noised and read out in its own diffused units but
+    reported in sim units: the inverse model on the true future is the same number as a
+    plain checkpoint of the same weights gives, and the input noise is much finer."""
+    rel = load_policy_from_checkpoint(tiny_checkpoint(tmp_path, {**TINY, "relative_states": True}))
+    demos = read_demos(DEMOS)[0][:3]
+    res = policy_denoise.denoise_errors(rel, demos, 0.9, [50])
+    gain = rel.model.relative_gain
+    rel.model.cfg.relative_states = False  # the same weights read as absolute states
+    plain = policy_denoise.denoise_errors(rel, demos, 0.9, [50])
+    assert res["inverse_on_true_states"] == pytest.approx(plain["inverse_on_true_states"], abs=1e-3)
+    # the next pusher position is noised in units 1 / gain[T_s] finer than the absolute ones
+    ratio = plain["by_t"][0]["input_noise_pusher"][0] / res["by_t"][0]["input_noise_pusher"][0]
+    assert ratio > 0.5 * float(gain[rel.model.cfg.T_s, 28:30].min())

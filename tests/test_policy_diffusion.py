@@ -96,6 +96,23 @@ def test_respaced_schedule_keeps_endpoints():
     assert float(r.betas.max()) < 1.0 and float(r.betas.min()) > 0.0
 
 
+def test_one_step_schedule_starts_from_the_last_training_step():
+    s = NoiseSchedule.make("cosine", 100)
+    r = s.respaced(1)
+    assert r.num_steps == 1 and list(r.timestep_map) == [99]
+    diff = GaussianDiffusion(DiffusionConfig(prediction_type="sample", learn_sigma=False, clip_sample=False))
+    seen = []
+    target = torch.full((2, 8, 3), 0.25)
+
+    def net(x, t):
+        seen.append(t.tolist())
+        return target
+
+    x0 = diff.sample(net, (2, 8, 3), torch.Generator().manual_seed(0), sampler="ddim", num_steps=1)
+    assert seen == [[99, 99]]  # the network is asked at pure noise, once
+    assert torch.allclose(x0, target)  # and its x_0 is the plan
+
+
 def test_vlb_uses_the_same_forward_pass_and_trains_only_the_variance():
     diff = GaussianDiffusion(DiffusionConfig(num_train_timesteps=50))
     net = ConditionalUNet1D(3, 6, 0, UNetConfig(down_dims=(8, 16), step_embed_dim=16, n_groups=4))
@@ -206,3 +223,21 @@ def test_pusher_loss_weight_is_a_weighted_mean_over_entries():
     assert not torch.allclose(weighted, plain)  # the weights reach L_pred
     with pytest.raises(ConfigError, match="pusher_loss_weight"):
         PolicyConfig(pusher_loss_weight=0.0).validate()
+
+
+def test_relative_states_round_trip_and_span_the_clip_range():
+    cfg = PolicyConfig(variant="ours", relative_states=True, unet=UNetConfig(down_dims=(8, 16)))
+    m = DiffusionPolicyModel(cfg)
+    g = torch.Generator().manual_seed(3)
+    walk = torch.cumsum(0.05 * torch.randn(20, 16, 30, generator=g), dim=1) + torch.rand(20, 1, 30, generator=g) - 0.5
+    gain = m.fit_relative_gain(walk)
+    x = m.to_diffused(walk)
+    span = x.abs().amax(dim=0)
+    other = [k for k in range(16) if k != cfg.T_s - 1]
+    assert torch.allclose(span[other], torch.ones(15, 30), atol=1e-5)  # every step and entry spans [-1, 1]
+    assert torch.equal(x[:, cfg.T_s - 1], torch.zeros(20, 30))  # the current state is the origin
+    assert torch.allclose(m.from_diffused(x, walk[:, : cfg.T_s]), walk, atol=1e-5)
+    # a random walk: the next step is resolved finer than the last (spans grow like sqrt(k))
+    assert gain.shape == (16, 30) and bool((gain[cfg.T_s] > gain[-1]).all())
+    # the observed part is what the sampler inpaints: the same map applied to the observation alone
+    assert torch.allclose(m.to_diffused(walk[:, : cfg.T_s]), x[:, : cfg.T_s])

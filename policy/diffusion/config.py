@@ -38,6 +38,13 @@ class UNetConfig:
         n_groups: GroupNorm groups.
         step_embed_dim: width of the sinusoidal diffusion-step embedding.
         activation: ``"silu"`` or ``"mish"`` (Diffusion Policy's; ~3x dearer on CPU).
+        cond_encoder_dims: widths of an MLP that encodes the flattened observation (the
+            global condition) before it joins the step embedding in every block's FiLM
+            layer; () = none, the normalised observation enters as it is (the paper's and
+            Diffusion Policy's low-dimensional setting). Each FiLM layer is one linear map
+            of its condition, so without an encoder the observation can act on the features
+            only through an affine map of each entry; the encoder gives the conditioning
+            the nonlinear features a plain MLP regression learns.
     """
 
     down_dims: tuple[int, ...] = (64, 128)
@@ -45,6 +52,7 @@ class UNetConfig:
     n_groups: int = 8
     step_embed_dim: int = 64
     activation: str = "silu"
+    cond_encoder_dims: tuple[int, ...] = ()
 
 
 @dataclass
@@ -224,6 +232,16 @@ class PolicyConfig:
             the other 28 keypoint entries weigh 1, a weighted mean). 1 = the paper's plain
             mean, where the pusher is 1/15 of the loss although the executed actions come
             from it. A training-only setting: a resumed run may change it.
+        relative_states: state variants only: diffuse every state of the window relative to
+            the current one, ``(s_k - s_t) * gain[k]`` in normalised units (``gain`` per
+            window step k and entry, fitted on the training windows so the largest
+            difference of each is 1: see
+            :meth:`policy.diffusion.model.DiffusionPolicyModel.fit_relative_gain`), instead
+            of the absolute normalised states (~240 sim units per normalised unit). The
+            near steps, which the inverse model reads the executed actions from, are then
+            resolved ~10x finer, so the same noise level and the same network error are
+            finer on the table; the observation stays absolute in the FiLM condition. The
+            plan is turned back into absolute states before the read-out.
     """
 
     variant: str = "ours"
@@ -236,6 +254,7 @@ class PolicyConfig:
     obs_global_cond: bool = True
     beta: float = 0.5
     pusher_loss_weight: float = 1.0
+    relative_states: bool = False
     unet: UNetConfig = field(default_factory=UNetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     inverse: InverseDynamicsConfig = field(default_factory=InverseDynamicsConfig)
@@ -258,10 +277,17 @@ class PolicyConfig:
                 f"T_p = {self.T_p} too short: variant {self.variant} with T_s = {self.T_s}, T_a = {self.T_a}, "
                 f"T_f = {self.inverse.T_f} needs index {need} of the prediction"
             )
+        if self.relative_states and not self.uses_states:
+            raise ConfigError(f"relative_states applies to the state variants (ours, ours-no-inv), not {self.variant}")
         if self.variant == "dp" and not self.obs_global_cond:
             raise ConfigError("variant dp needs obs_global_cond = True (its only conditioning)")
         if not self.pusher_loss_weight > 0:
             raise ConfigError(f"pusher_loss_weight = {self.pusher_loss_weight}: must be > 0")
+        enc = tuple(self.unet.cond_encoder_dims)
+        if enc and not all(isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in enc):
+            raise ConfigError(f"unet.cond_encoder_dims = {enc!r}: expected widths that are integers >= 1")
+        if enc and not self.obs_global_cond:
+            raise ConfigError("unet.cond_encoder_dims needs obs_global_cond = True (it encodes that condition)")
         if self.inverse.T_h > self.T_s:
             raise ConfigError(f"T_h = {self.inverse.T_h} must not exceed T_s = {self.T_s}")
         self.diffusion.validate()

@@ -40,6 +40,10 @@ class DiffusionPolicyModel(nn.Module):
             InverseDynamicsMLP(cfg.state_dim, cfg.action_dim, cfg.inverse) if cfg.variant == "ours" else None
         )
         self.register_buffer("entry_weights", self._entry_weights(cfg), persistent=False)
+        if cfg.relative_states:
+            # gain of the relative states per window step and entry; fitted by the trainer, saved
+            # with the weights
+            self.register_buffer("relative_gain", torch.ones(cfg.T_p, cfg.state_dim))
 
     @staticmethod
     def _entry_weights(cfg: PolicyConfig) -> torch.Tensor:
@@ -50,6 +54,37 @@ class DiffusionPolicyModel(nn.Module):
         w = torch.ones(cfg.state_dim)
         w[cfg.pusher_index : cfg.pusher_index + 2] = float(cfg.pusher_loss_weight)
         return w
+
+    # ---- the diffused sequence ----------------------------------------------------------
+    def to_diffused(self, states: torch.Tensor) -> torch.Tensor:
+        """Normalised absolute states (B, T_p or T_s, S) -> the sequence the U-Net diffuses:
+        the states themselves, or with ``relative_states`` ``(s_k - s_t) * gain[k]`` (s_t =
+        the current step, index ``T_s - 1``; ``gain`` per window step k and entry)."""
+        if not self.cfg.relative_states:
+            return states
+        cur = states[:, self.cfg.T_s - 1 : self.cfg.T_s]
+        return (states - cur) * self.relative_gain[: states.shape[1]]
+
+    def from_diffused(self, x: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`to_diffused`: diffused sequence (B, T, S) and the normalised
+        observation (B, T_s, S) -> normalised absolute states (B, T, S)."""
+        if not self.cfg.relative_states:
+            return x
+        return x / self.relative_gain[: x.shape[1]] + obs[:, -1:]
+
+    @torch.no_grad()
+    def fit_relative_gain(self, windows: torch.Tensor) -> torch.Tensor:
+        """Set ``relative_gain`` (T_p, S) from normalised training windows (N, T_p, S): per
+        window step k and entry, 1 / the largest |s_k - s_t| over the windows, so every
+        step of the relative sequence spans [-1, 1] (what ``clip_sample`` keeps). The span
+        grows with the distance from the current step: on the Push-L plan-start windows
+        the pusher's next position is resolved ~10x finer than in absolute units and the
+        last step about as fine. Spans are floored at 1e-3 of a normalised unit (the
+        current step itself is always 0). Returns the gain."""
+        cur = windows[:, self.cfg.T_s - 1 : self.cfg.T_s]
+        span = (windows - cur).abs().amax(dim=0).clamp_min(1e-3)
+        self.relative_gain.copy_(1.0 / span)
+        return self.relative_gain.clone()
 
     # ---- helpers ---------------------------------------------------------------------
     def _cond(self, obs: torch.Tensor) -> torch.Tensor | None:
@@ -80,7 +115,7 @@ class DiffusionPolicyModel(nn.Module):
         """
         cfg = self.cfg
         obs = states[:, : cfg.T_s]
-        x0 = states if cfg.uses_states else actions
+        x0 = self.to_diffused(states) if cfg.uses_states else actions
         cond = self._cond(obs)
         terms = self.diffusion.training_losses(
             lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0]), self.entry_weights,
@@ -129,10 +164,11 @@ class DiffusionPolicyModel(nn.Module):
         first = cfg.T_s - 1
         if cfg.uses_states:
             known = torch.zeros(B, cfg.T_p, cfg.state_dim)
-            known[:, : cfg.T_s] = obs
-            states = self.diffusion.sample(
+            known[:, : cfg.T_s] = self.to_diffused(obs)
+            x = self.diffusion.sample(
                 fn, (B, cfg.T_p, cfg.state_dim), generator, known, self._known_mask(B), sampler, num_steps, temperature
             )
+            states = self.from_diffused(x, obs)
             out = {"states": states}
             out["pusher_next"] = states[:, first + 1 : first + 1 + cfg.T_a, cfg.pusher_index : cfg.pusher_index + 2]
             if self.inverse is not None:

@@ -68,12 +68,17 @@ class NoiseSchedule:
 
     def respaced(self, num_steps: int) -> "NoiseSchedule":
         """A ``num_steps``-step schedule on evenly spaced training timesteps (improved DDPM
-        respacing: new betas from the kept alpha_bar values)."""
+        respacing: new betas from the kept alpha_bar values). Both ends are kept; a one-step
+        schedule keeps the last training step (it starts from noise and lands on x_0 in one
+        step, rather than treating noise as the almost clean t = 0)."""
         if num_steps >= self.num_steps:
             return self
         if num_steps < 1:
             raise ValueError("respaced: num_steps must be >= 1")
-        keep = np.unique(np.round(np.linspace(0, self.num_steps - 1, num_steps)).astype(int))
+        if num_steps == 1:
+            keep = np.array([self.num_steps - 1])
+        else:
+            keep = np.unique(np.round(np.linspace(0, self.num_steps - 1, num_steps)).astype(int))
         return NoiseSchedule(self.alphas_cumprod_np[keep], self.timestep_map[keep])
 
 

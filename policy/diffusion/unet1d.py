@@ -2,7 +2,8 @@
 
 Input and output are sequences (B, T, C) over the horizon T; internally (B, C, T). The
 conditioning vector = [sinusoidal embedding of the diffusion step -> MLP, optional global
-condition] modulates every residual block with a per-channel scale and bias (FiLM).
+condition (optionally through an MLP encoder)] modulates every residual block with a
+per-channel scale and bias (FiLM).
 """
 
 from __future__ import annotations
@@ -85,8 +86,19 @@ class ConditionalUNet1D(nn.Module):
         self.step_embed = nn.Sequential(
             SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), activation(a), nn.Linear(4 * e, e)
         )
-        cond_dim = e + global_cond_dim
         self.global_cond_dim = global_cond_dim
+        self.cond_encoder = None
+        enc = tuple(cfg.cond_encoder_dims) if global_cond_dim else ()
+        if enc:
+            layers: list[nn.Module] = []
+            c_prev = global_cond_dim
+            for i, c in enumerate(enc):
+                layers.append(nn.Linear(c_prev, c))
+                if i < len(enc) - 1:  # the last layer stays linear: every FiLM layer starts with the activation
+                    layers.append(activation(a))
+                c_prev = c
+            self.cond_encoder = nn.Sequential(*layers)
+        cond_dim = e + (enc[-1] if enc else global_cond_dim)
         self.down = nn.ModuleList()
         self.downsample = nn.ModuleList()
         c_prev = in_dim
@@ -117,6 +129,8 @@ class ConditionalUNet1D(nn.Module):
         if self.global_cond_dim:
             if global_cond is None:
                 raise ValueError("ConditionalUNet1D: this network needs a global condition")
+            if self.cond_encoder is not None:
+                global_cond = self.cond_encoder(global_cond)
             cond = torch.cat([cond, global_cond], dim=-1)
         h = x.transpose(1, 2)
         skips = []

@@ -42,9 +42,15 @@ def register(subparsers: Any) -> None:
     p.add_argument("--eval-episodes", type=at.positive_int(), default=None, help="episodes per periodic check (default 4)")
     p.add_argument("--down-dims", default=None, type=at.int_list(1, None, "channel counts"),
                    help="U-Net channels (default 64,128) (new runs only)")
+    p.add_argument("--cond-encoder", default=None, type=at.int_list(1, None, "layer widths"), metavar="W1,W2,...",
+                   help="an MLP of these widths encodes the observation before the U-Net's FiLM conditioning "
+                        "(default none: the normalised observation as it is) (new runs only)")
     p.add_argument("--horizon", type=at.int_in(2, 256, "a number of predicted steps"), default=None,
                    help="prediction horizon T_p: predicted states (ours, ours-no-inv) or actions (dp) per plan, "
                         "the T_s observed steps included (default 16, the paper's) (new runs only)")
+    p.add_argument("--relative-states", action="store_true", default=None,
+                   help="state variants: diffuse each state relative to the current one, scaled so the training "
+                        "windows span [-1, 1] (finer sim units per normalised unit) (new runs only)")
     p.add_argument("--seed", type=at.seed, default=None, help="training RNG seed (default 0)")
     p.add_argument("--pusher-loss-weight", type=at.positive_float(), default=None,
                    help="weight of the 2 pusher entries in L_pred (state variants; default 1 = plain mean); "
@@ -72,6 +78,8 @@ def register(subparsers: Any) -> None:
                         "discretized (bins of --t0-bin-width, >= 0); may change on --resume")
     p.add_argument("--t0-bin-width", type=at.float_in(0.0, 2.0, lo_open=True), default=None,
                    help="bin width of the discretized t = 0 term, normalised units (default 2/255)")
+    p.add_argument("--prediction-type", choices=["epsilon", "sample", "v"], default=None,
+                   help="what the U-Net regresses: epsilon (the paper's), sample (x_0) or v (default) (new runs only)")
     p.add_argument("--timestep-sampler", choices=["loss-aware", "uniform"], default=None,
                    help="training timestep law (default loss-aware) (new runs only)")
     p.add_argument("--ema-power", type=at.nonneg_float(), default=None,
@@ -175,7 +183,6 @@ def _sampling(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from policy.diffusion.config import UNetConfig
     from policy.diffusion.trainer import train
 
     t_over: dict[str, Any] = {}
@@ -186,14 +193,19 @@ def _train(args: argparse.Namespace) -> int:
             t_over[key] = getattr(args, attr)
     p_over: dict[str, Any] = {}
     if args.down_dims:
-        p_over["unet"] = UNetConfig(down_dims=tuple(args.down_dims))
+        p_over["unet.down_dims"] = tuple(args.down_dims)
+    if args.cond_encoder:
+        p_over["unet.cond_encoder_dims"] = tuple(args.cond_encoder)
     if args.horizon is not None:
         p_over["T_p"] = args.horizon
     if args.pusher_loss_weight is not None:
         p_over["pusher_loss_weight"] = args.pusher_loss_weight
+    if args.relative_states:
+        p_over["relative_states"] = True
     for key, attr in (("input_perturbation", "input_perturbation"), ("vlb_weight", "vlb_weight"),
                       ("t0_term", "t0_term"), ("t0_bin_width", "t0_bin_width"),
-                      ("timestep_sampler", "timestep_sampler"), ("sampler", "sampler"),
+                      ("timestep_sampler", "timestep_sampler"), ("prediction_type", "prediction_type"),
+                      ("sampler", "sampler"),
                       ("num_inference_steps", "inference_steps"), ("init_noise_temperature", "temperature"),
                       ("ddim_eta", "eta")):
         if getattr(args, attr) is not None:
