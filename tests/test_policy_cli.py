@@ -52,19 +52,30 @@ def test_eval_non_checkpoint_file_is_a_clear_error(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1  # one line, no torch traceback text
 
 
-def test_horizon_sets_the_prediction_length_of_a_new_run_only(tmp_path, capsys):
+def _toy_run(tmp_path, *flags: str):
+    """A 3-step ``ours`` run with ``flags`` on 2 toy demonstrations -> (data, out, args, last.pt)."""
     import torch
 
     data = write_demos(tmp_path / "demos.hdf5", episodes=2, T=25)
     out = tmp_path / "run"
     args = ["policy", "train", "--data", str(data), "--variant", "ours", "--out", str(out), "--steps", "3",
-            "--batch", "8", "--down-dims", "8,16", "--eval-every", "0", "--horizon", "8"]
+            "--batch", "8", "--down-dims", "8,16", "--eval-every", "0", *flags]
     assert main(args) == 0
-    assert torch.load(out / "last.pt", weights_only=False)["policy_config"]["T_p"] == 8
+    return data, out, args, torch.load(out / "last.pt", weights_only=False)
+
+
+def _plan_calls(out, capsys) -> int:
+    """``policy eval`` of OUT/last.pt for 5 steps of one episode -> its planning calls."""
     capsys.readouterr()
     assert main(["policy", "eval", "--checkpoint", str(out / "last.pt"), "--episodes", "1", "--max-steps", "5",
                  "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["plan_calls"] == 2
+    return json.loads(capsys.readouterr().out)["plan_calls"]
+
+
+def test_horizon_sets_the_prediction_length_of_a_new_run_only(tmp_path, capsys):
+    data, out, args, ck = _toy_run(tmp_path, "--horizon", "8")
+    assert ck["policy_config"]["T_p"] == 8
+    assert _plan_calls(out, capsys) == 2
     # the network's length cannot change on a resume
     assert main(args[:-2] + ["--horizon", "16", "--resume"]) == 2
     assert "T_p cannot change" in capsys.readouterr().err
@@ -78,23 +89,13 @@ def test_horizon_sets_the_prediction_length_of_a_new_run_only(tmp_path, capsys):
 
 
 def test_cond_encoder_encodes_the_observation_of_a_new_run_only(tmp_path, capsys):
-    import torch
-
-    data = write_demos(tmp_path / "demos.hdf5", episodes=2, T=25)
-    out = tmp_path / "run"
-    args = ["policy", "train", "--data", str(data), "--variant", "ours", "--out", str(out), "--steps", "3",
-            "--batch", "8", "--down-dims", "8,16", "--eval-every", "0", "--cond-encoder", "32,24"]
-    assert main(args) == 0
-    ck = torch.load(out / "last.pt", weights_only=False)
+    _, out, args, ck = _toy_run(tmp_path, "--cond-encoder", "32,24")
     assert tuple(ck["policy_config"]["unet"]["cond_encoder_dims"]) == (32, 24)
     assert tuple(ck["policy_config"]["unet"]["down_dims"]) == (8, 16)  # --down-dims and --cond-encoder combine
     # 60 = T_s * 30 observation entries -> 32 -> 24 (the last layer linear)
     assert tuple(ck["model"]["unet.cond_encoder.0.weight"].shape) == (32, 60)
     assert tuple(ck["model"]["unet.cond_encoder.2.weight"].shape) == (24, 32)
-    capsys.readouterr()
-    assert main(["policy", "eval", "--checkpoint", str(out / "last.pt"), "--episodes", "1", "--max-steps", "5",
-                 "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["plan_calls"] == 2
+    assert _plan_calls(out, capsys) == 2
     assert main(args[:-1] + ["16", "--resume"]) == 2
     assert "unet.cond_encoder_dims cannot change" in capsys.readouterr().err
 
@@ -102,22 +103,13 @@ def test_cond_encoder_encodes_the_observation_of_a_new_run_only(tmp_path, capsys
 def test_relative_states_and_prediction_type_are_recorded_and_fixed_for_the_run(tmp_path, capsys):
     import torch
 
-    data = write_demos(tmp_path / "demos.hdf5", episodes=2, T=25)
-    out = tmp_path / "run"
-    args = ["policy", "train", "--data", str(data), "--variant", "ours", "--out", str(out), "--steps", "3",
-            "--batch", "8", "--down-dims", "8,16", "--eval-every", "0", "--relative-states",
-            "--prediction-type", "sample"]
-    assert main(args) == 0
-    ck = torch.load(out / "last.pt", weights_only=False)
+    data, out, args, ck = _toy_run(tmp_path, "--relative-states", "--prediction-type", "sample")
     assert ck["policy_config"]["relative_states"] is True
     assert ck["policy_config"]["diffusion"]["prediction_type"] == "sample"
     gain = ck["model"]["relative_gain"]
     assert gain.shape == (16, 30) and torch.equal(gain, ck["ema"]["model"]["relative_gain"])
     assert not torch.allclose(gain, torch.ones(16, 30))  # fitted on the windows, in the raw and the EMA weights
-    capsys.readouterr()
-    assert main(["policy", "eval", "--checkpoint", str(out / "last.pt"), "--episodes", "1", "--max-steps", "5",
-                 "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["plan_calls"] == 2
+    assert _plan_calls(out, capsys) == 2
     assert main(args[:-2] + ["--prediction-type", "v", "--resume"]) == 2
     assert "diffusion.prediction_type cannot change" in capsys.readouterr().err
     assert main(["policy", "train", "--data", str(data), "--variant", "dp", "--out", str(tmp_path / "dp"),
