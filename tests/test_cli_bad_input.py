@@ -242,6 +242,8 @@ CASES = [
      "--down-dims"),
     ("train-cond-encoder-0", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
                               "--cond-encoder", "64,0"], "--cond-encoder"),
+    ("train-prediction-type", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
+                               "--prediction-type", "x0"], "--prediction-type"),
     ("train-horizon-1", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--horizon", "1"],
      "--horizon"),
     ("train-out-file", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "{text}"], "not a folder"),
