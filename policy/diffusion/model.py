@@ -79,7 +79,7 @@ class DiffusionPolicyModel(nn.Module):
         step of the relative sequence spans [-1, 1] (what ``clip_sample`` keeps). The span
         grows with the distance from the current step: on the Push-L plan-start windows
         the pusher's next position is resolved ~10x finer than in absolute units and the
-        last step about as fine. Spans are floored at 1e-3 of a normalised unit (the
+        last step a little coarser (~300 against ~240 sim units per normalised unit). Spans are floored at 1e-3 of a normalised unit (the
         current step itself is always 0). Returns the gain."""
         cur = windows[:, self.cfg.T_s - 1 : self.cfg.T_s]
         span = (windows - cur).abs().amax(dim=0).clamp_min(1e-3)

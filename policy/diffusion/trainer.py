@@ -97,7 +97,8 @@ class Trainer:
         self.state_norm, self.action_norm = normalizers
         if policy_cfg.relative_states:
             # (a resumed or fine-tuned run loads the saved gain with the weights afterwards)
-            gain = self.model.fit_relative_gain(self.state_norm.normalize(self.windows.get(torch.arange(len(self.windows)))[0]))
+            every_window = self.windows.get(torch.arange(len(self.windows)))[0]
+            gain = self.model.fit_relative_gain(self.state_norm.normalize(every_window))
             self.ema.model.relative_gain.copy_(gain)
         self.sampled = np.zeros(1 + len(self.extra), dtype=np.int64)  # windows drawn per source
         self.init_from: dict[str, Any] | None = None
