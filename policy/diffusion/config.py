@@ -130,7 +130,7 @@ class DiffusionConfig:
                 lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
                 raise ConfigError(f"diffusion.{name} = {v!r}: expected a number in {lb}{lo:g}, {hi:g}{rb}")
 
-        for name, allowed in (("beta_schedule", ("cosine", "linear")), ("prediction_type", ("epsilon", "sample", "v")),
+        for name, allowed in (("beta_schedule", ("cosine", "linear")), ("prediction_type", PREDICTION_TYPES),
                               ("timestep_sampler", ("loss-aware", "uniform")), ("sampler", SAMPLERS),
                               ("t0_term", T0_TERMS)):
             if getattr(self, name) not in allowed:
@@ -146,6 +146,8 @@ class DiffusionConfig:
         finite("t0_bin_width", 0.0, 2.0, lo_open=True)
 
 
+#: what the U-Net's mean output regresses (``DiffusionConfig.prediction_type``)
+PREDICTION_TYPES: tuple[str, ...] = ("epsilon", "sample", "v")
 #: inference samplers of :meth:`policy.diffusion.gaussian_diffusion.GaussianDiffusion.sample`
 SAMPLERS: tuple[str, ...] = ("ddim", "ddpm")
 #: decoder likelihoods of the t = 0 variational term

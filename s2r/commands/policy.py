@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from policy.diffusion.config import SAMPLERS, T0_TERMS, WINDOW_SETS
+from policy.diffusion.config import PREDICTION_TYPES, SAMPLERS, T0_TERMS, WINDOW_SETS
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.core.errors import S2RError
@@ -78,7 +78,7 @@ def register(subparsers: Any) -> None:
                         "discretized (bins of --t0-bin-width, >= 0); may change on --resume")
     p.add_argument("--t0-bin-width", type=at.float_in(0.0, 2.0, lo_open=True), default=None,
                    help="bin width of the discretized t = 0 term, normalised units (default 2/255)")
-    p.add_argument("--prediction-type", choices=["epsilon", "sample", "v"], default=None,
+    p.add_argument("--prediction-type", choices=list(PREDICTION_TYPES), default=None,
                    help="what the U-Net regresses: epsilon (the paper's), sample (x_0) or v (default) (new runs only)")
     p.add_argument("--timestep-sampler", choices=["loss-aware", "uniform"], default=None,
                    help="training timestep law (default loss-aware) (new runs only)")
