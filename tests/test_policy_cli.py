@@ -115,3 +115,12 @@ def test_relative_states_and_prediction_type_are_recorded_and_fixed_for_the_run(
     assert main(["policy", "train", "--data", str(data), "--variant", "dp", "--out", str(tmp_path / "dp"),
                  "--relative-states"]) == 2
     assert "relative_states applies to the state variants" in capsys.readouterr().err
+
+
+def test_inference_steps_sampler_trains_on_the_default_sampler_timesteps(tmp_path, capsys):
+    _, out, args, ck = _toy_run(tmp_path, "--timestep-sampler", "inference-steps", "--inference-steps", "4")
+    assert ck["policy_config"]["diffusion"]["timestep_sampler"] == "inference-steps"
+    assert ck["timestep_sampler"] == {}  # no loss history to keep
+    assert _plan_calls(out, capsys) == 2
+    assert main(args[:-4] + ["--timestep-sampler", "uniform", "--resume"]) == 2
+    assert "diffusion.timestep_sampler cannot change" in capsys.readouterr().err

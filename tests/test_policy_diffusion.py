@@ -12,7 +12,7 @@ from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
 from policy.diffusion.runtime import DiffusionPolicy
 from policy.diffusion.schedule import NoiseSchedule
-from policy.diffusion.timestep_sampler import LossAwareSampler
+from policy.diffusion.timestep_sampler import InferenceStepsSampler, LossAwareSampler, make_timestep_sampler
 from policy.diffusion.unet1d import ConditionalUNet1D
 from s2r.core.errors import ConfigError
 
@@ -147,6 +147,24 @@ def test_loss_aware_sampler_importance_weights():
     # E_p[1 / (T p_t)] = 1: the importance-weighted loss stays unbiased
     assert abs(float(iw.mean()) - 1.0) < 0.05
     assert float((t == 9).float().mean()) > float((t == 0).float().mean()) * 5
+
+
+def test_inference_steps_sampler_draws_only_the_respaced_timesteps_with_weight_one():
+    from policy.diffusion.schedule import NoiseSchedule
+
+    keep = NoiseSchedule.make("cosine", 100).respaced(8).timestep_map
+    assert keep.tolist() == [0, 14, 28, 42, 57, 71, 85, 99]  # the points an 8-step DDIM plan visits
+    s = make_timestep_sampler("inference-steps", 100, keep)
+    t, w = s.sample(16000, torch.Generator().manual_seed(0))
+    counts = torch.bincount(t, minlength=100)
+    assert set(counts.nonzero().flatten().tolist()) == set(keep.tolist())
+    assert abs(float(counts[99]) / 16000 - 0.125) < 0.01  # t = 99: 1/8 of the draws
+    assert torch.equal(w, torch.ones(16000))  # deliberately not importance-weighted
+    assert abs(s.weights().sum() - 1.0) < 1e-12 and s.weights()[50] == 0.0
+    with pytest.raises(ValueError, match="must lie in"):
+        InferenceStepsSampler(100, np.array([0, 100]))
+    with pytest.raises(Exception, match="inference-steps"):
+        make_timestep_sampler("inference-steps", 100)  # needs the sampler's timesteps
 
 
 def test_policy_protocol_replans_every_T_a_steps(norms):

@@ -71,8 +71,10 @@ class DiffusionConfig:
         learn_sigma: learned-range variance (the network also outputs v; improved DDPM).
         vlb_weight: lambda of L_hybrid = L_simple + lambda * T * L_t (L_t = the sampled
             variational-bound term, computed from the same forward pass).
-        timestep_sampler: ``"loss-aware"`` (importance sampling on the loss second moment)
-            or ``"uniform"``.
+        timestep_sampler: ``"loss-aware"`` (importance sampling on the loss second moment),
+            ``"uniform"``, or ``"inference-steps"`` (uniform over the training timesteps
+            that ``num_inference_steps`` respaced steps visit, weight 1; see
+            :mod:`policy.diffusion.timestep_sampler`).
         sampler: ``"ddim"`` or ``"ddpm"`` at inference.
         num_inference_steps: denoising steps at inference (respaced schedule).
         init_noise_temperature: x_T = temperature * N(0, I).
@@ -131,7 +133,7 @@ class DiffusionConfig:
                 raise ConfigError(f"diffusion.{name} = {v!r}: expected a number in {lb}{lo:g}, {hi:g}{rb}")
 
         for name, allowed in (("beta_schedule", ("cosine", "linear")), ("prediction_type", PREDICTION_TYPES),
-                              ("timestep_sampler", ("loss-aware", "uniform")), ("sampler", SAMPLERS),
+                              ("timestep_sampler", TIMESTEP_SAMPLERS), ("sampler", SAMPLERS),
                               ("t0_term", T0_TERMS)):
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"diffusion.{name} = {getattr(self, name)!r}: expected one of {', '.join(allowed)}")
@@ -145,6 +147,9 @@ class DiffusionConfig:
         finite("input_perturbation", 0.0, 1.0)
         finite("t0_bin_width", 0.0, 2.0, lo_open=True)
 
+
+#: training timestep laws (``DiffusionConfig.timestep_sampler``)
+TIMESTEP_SAMPLERS: tuple[str, ...] = ("loss-aware", "uniform", "inference-steps")
 
 #: what the U-Net's mean output regresses (``DiffusionConfig.prediction_type``)
 PREDICTION_TYPES: tuple[str, ...] = ("epsilon", "sample", "v")

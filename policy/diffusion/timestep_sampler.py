@@ -1,9 +1,18 @@
-"""Timestep samplers for training: uniform, and loss-aware importance sampling.
+"""Timestep samplers for training: uniform, loss-aware importance sampling, and the
+inference steps.
 
 The loss-aware sampler (improved DDPM's "loss second moment" resampler) keeps the last
 ``history`` losses of every timestep; once every timestep has a full history it draws t
 with p_t proportional to sqrt(E[L_t^2]) (mixed with ``uniform_prob`` of the uniform law),
 and returns importance weights 1 / (T p_t) so the weighted loss stays unbiased.
+
+The inference-steps sampler draws t uniformly from the training timesteps that the
+default respaced sampler evaluates the network at (8 DDIM steps of T = 100: 0, 14, 28, 42,
+57, 71, 85, 99) and weights every draw 1: a deliberately biased objective that spends the
+whole training on the points a plan visits (the loss-aware sampler gives t = 99, where
+every plan starts, 0.5% of the draws on the Push-L demonstrations; this one 12.5%). A
+checkpoint trained so is asked at other timesteps only if it is sampled with another
+``--inference-steps`` or ``--sampler ddpm``.
 """
 
 from __future__ import annotations
@@ -12,6 +21,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from policy.diffusion.config import TIMESTEP_SAMPLERS
 
 
 class UniformSampler:
@@ -75,11 +86,36 @@ class LossAwareSampler(UniformSampler):
             self.counts = np.asarray(d["counts"], dtype=np.int64).copy()
 
 
-def make_timestep_sampler(name: str, num_timesteps: int) -> UniformSampler:
+class InferenceStepsSampler(UniformSampler):
+    """t uniform over ``timesteps`` (the respaced sampler's training timesteps), weight 1."""
+
+    def __init__(self, num_timesteps: int, timesteps: np.ndarray) -> None:
+        super().__init__(num_timesteps)
+        ts = np.unique(np.asarray(timesteps, dtype=np.int64))
+        if ts.size == 0 or ts.min() < 0 or ts.max() >= num_timesteps:
+            raise ValueError(f"InferenceStepsSampler: timesteps must lie in [0, {num_timesteps - 1}], got {ts}")
+        self.timesteps = ts
+
+    def weights(self) -> np.ndarray:
+        p = np.zeros(self.num_timesteps)
+        p[self.timesteps] = 1.0 / self.timesteps.size
+        return p
+
+    def sample(self, batch: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        idx = torch.randint(0, self.timesteps.size, (batch,), generator=generator)
+        return torch.as_tensor(self.timesteps)[idx], torch.ones(batch)
+
+
+def make_timestep_sampler(name: str, num_timesteps: int, inference_timesteps: np.ndarray | None = None) -> UniformSampler:
+    """The sampler called ``name``; ``inference-steps`` needs ``inference_timesteps``, the
+    training timesteps the default respaced sampler visits."""
     if name == "uniform":
         return UniformSampler(num_timesteps)
     if name == "loss-aware":
         return LossAwareSampler(num_timesteps)
+    if name == "inference-steps" and inference_timesteps is not None:
+        return InferenceStepsSampler(num_timesteps, inference_timesteps)
     from s2r.core.errors import ConfigError
 
-    raise ConfigError(f"timestep_sampler {name!r}: expected 'uniform' or 'loss-aware'")
+    raise ConfigError(f"timestep_sampler {name!r}: expected one of {', '.join(TIMESTEP_SAMPLERS)} "
+                      "(inference-steps with the sampler's timesteps)")

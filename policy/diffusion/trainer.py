@@ -85,7 +85,10 @@ class Trainer:
         self.ema = EMA(self.model, train_cfg.ema_max_decay, train_cfg.ema_power)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay,
                                      betas=tuple(train_cfg.adam_betas))
-        self.tsampler = make_timestep_sampler(policy_cfg.diffusion.timestep_sampler, self.model.diffusion.num_timesteps)
+        dcfg = policy_cfg.diffusion
+        self.tsampler = make_timestep_sampler(
+            dcfg.timestep_sampler, self.model.diffusion.num_timesteps,
+            self.model.diffusion.schedule.respaced(dcfg.num_inference_steps).timestep_map)
         self.extra = list(extra)
         self.windows = WindowSampler(demos, policy_cfg.T_p, policy_cfg.T_s, policy_cfg.T_a, train_cfg.augment,
                                      extra=self.extra, extra_fraction=train_cfg.extra_fraction,

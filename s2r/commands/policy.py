@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from policy.diffusion.config import PREDICTION_TYPES, SAMPLERS, T0_TERMS, WINDOW_SETS
+from policy.diffusion.config import PREDICTION_TYPES, SAMPLERS, T0_TERMS, TIMESTEP_SAMPLERS, WINDOW_SETS
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.core.errors import S2RError
@@ -80,8 +80,9 @@ def register(subparsers: Any) -> None:
                    help="bin width of the discretized t = 0 term, normalised units (default 2/255)")
     p.add_argument("--prediction-type", choices=list(PREDICTION_TYPES), default=None,
                    help="what the U-Net regresses: epsilon (the paper's), sample (x_0) or v (default) (new runs only)")
-    p.add_argument("--timestep-sampler", choices=["loss-aware", "uniform"], default=None,
-                   help="training timestep law (default loss-aware) (new runs only)")
+    p.add_argument("--timestep-sampler", choices=list(TIMESTEP_SAMPLERS), default=None,
+                   help="training timestep law: loss-aware (default), uniform, or inference-steps (uniform over "
+                        "the timesteps the default --inference-steps visit, weight 1) (new runs only)")
     p.add_argument("--ema-power", type=at.nonneg_float(), default=None,
                    help="EMA warm-up decay = min(cap, 1 - (1 + n)^-power) (Diffusion Policy: 0.75); "
                         "default 0 = min(cap, (1 + n) / (10 + n)) (new runs only)")

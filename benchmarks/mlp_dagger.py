@@ -1,0 +1,223 @@
+"""Diagnostic: does on-policy expert data (DAgger) make a plain MLP solve Push-L closed loop?
+
+    python benchmarks/mlp_dagger.py --demos runs/demos_ps/ps_200.hdf5 --out runs/mlp_dagger
+        [--rounds 3] [--minutes 10] [--round-minutes 6] [--collect-seeds 6000-6039]
+        [--collect-steps 300] [--extra-fraction 0.5] [--seeds 5000-5049] [--json]
+
+The learner is ``benchmarks/mlp_baseline.py``'s MLP (3 x 512, (s_{t-1}, s_t) -> the next 4
+pusher targets as offsets from the pusher, sim units), the teacher the shipped state
+expert, memoryless (it re-plans from the exact state every 4 targets, so a label is a
+function of the state). Round 0 trains on every window of ``--demos`` for ``--minutes``.
+Each round then
+
+1. rolls the current MLP out on the round's training seeds (``--collect-seeds`` shifted by
+   its size per round: round 1 the given range, round 2 the next one...; never the test
+   seeds), ``--collect-steps`` steps each, and at every 4th step asks the expert for its
+   first 4 targets from an exact replay of the simulator (``policy.pushl.dagger.Labeller``);
+2. fine-tunes the MLP from where it was for ``--round-minutes`` on the demonstrations and
+   every label collected so far (``--extra-fraction`` of each batch drawn from the labels;
+   the normaliser stays the demonstrations');
+3. runs it closed loop on the validation seeds ``--seeds`` (500 steps, T_a = 4).
+
+Round 0's closed loop is the behaviour-cloning baseline of the same network. One torch
+thread, one process: it is meant to run beside a training run on the other core.
+
+Everything a round produces is saved under ``--out`` (``round_<k>.pt``: the network,
+normaliser and labels so far; ``rounds.jsonl``: one row per round), and a rerun with the
+same ``--out`` continues after the last finished round. Not a shipped policy: a measure of
+whether the expert's labels at the learner's own states are learnable and enough, beside
+the diffusion policies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from mlp_baseline import K, MLPPolicy, windows  # noqa: E402
+
+
+def make_net():
+    import torch
+
+    return torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
+                               torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
+
+
+def fit(net, xt, yt, minutes: float, xe=None, ye=None, extra_fraction: float = 0.0, desc: str = "mlp train") -> int:
+    """Adam (lr 1e-3, batch 256) on the normalised MSE for ``minutes``; with labels (xe, ye)
+    a fraction ``extra_fraction`` of each batch is drawn from them. Returns the steps."""
+    import torch
+    from tqdm import tqdm
+
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    n_extra = 0 if xe is None or len(xe) == 0 else int(round(256 * extra_fraction))
+    t0, steps = time.time(), 0
+    bar = tqdm(total=int(minutes * 60), desc=desc, unit="s", dynamic_ncols=True)
+    net.train()
+    while time.time() - t0 < minutes * 60:
+        idx = torch.randint(0, len(xt), (256 - n_extra,))
+        x, y = xt[idx], yt[idx]
+        if n_extra:
+            j = torch.randint(0, len(xe), (n_extra,))
+            x, y = torch.cat([x, xe[j]]), torch.cat([y, ye[j]])
+        loss = torch.nn.functional.mse_loss(net(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        steps += 1
+        if steps % 200 == 0:
+            bar.n = int(time.time() - t0)
+            bar.set_postfix(loss=f"{loss.item():.4f}", steps=steps)
+            bar.refresh()
+    bar.close()
+    net.eval()
+    return steps
+
+
+def closed_loop(net, stats, seeds) -> dict:
+    from tqdm import tqdm
+
+    from policy.pushl.evaluate import run_episode
+
+    res = [run_episode(MLPPolicy(net, stats, True), seed=s, max_steps=500)
+           for s in tqdm(seeds, desc="closed loop", unit="ep", dynamic_ncols=True)]
+    return {"success_rate": float(np.mean([r.success for r in res])),
+            "successes": int(sum(r.success for r in res)),
+            "mean_score": float(np.mean([r.max_reward for r in res])),
+            "episodes_block_left_arena": int(sum(r.block_left_arena for r in res))}
+
+
+def collect(net, stats, seeds, max_steps: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Roll the MLP out on ``seeds``; the expert's first 4 targets at every 4th step.
+    Returns (inputs (n, 60), offset targets (n, 8), counts)."""
+    from tqdm import tqdm
+
+    from policy.pushl.dagger import Labeller, check_training_seeds
+    from policy.pushl.env import PushLEnv
+    from policy.pushl.evaluate import run_episode
+    from policy.pushl.policy import load_expert
+    from policy.pushl.task import reset_state
+
+    check_training_seeds(seeds)
+    lab = Labeller(MLPPolicy(net, stats, True), load_expert("expert", 4), T_s=2, T_a=K, T_p=K + 1)
+    X, Y, secs, succ = [], [], 0.0, 0
+    for s in tqdm(seeds, desc="collect", unit="ep", dynamic_ncols=True):
+        init = reset_state(int(s))
+        lab.begin(init)
+        r = run_episode(lab, PushLEnv(), init_state=init, max_steps=max_steps)
+        succ += int(r.success)
+        secs += lab.label_seconds
+        for w in lab.windows:
+            S, A = np.asarray(w["states"], np.float64), np.asarray(w["actions"], np.float64)
+            X.append(np.concatenate([S[0], S[1]]))
+            Y.append((A[1:] - S[1, 28:30]).reshape(-1))
+    return np.asarray(X), np.asarray(Y), {"labels": len(X), "label_minutes": secs / 60.0, "rollout_successes": succ}
+
+
+def seed_block(spec: str, k: int) -> list[int]:
+    """Round k's seeds: the range ``spec`` shifted by (k - 1) times its size."""
+    from policy.pushl.evaluate import parse_seed_range
+
+    base = parse_seed_range(spec)
+    return [s + (k - 1) * len(base) for s in base]
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from policy.pushl.evaluate import parse_seed_range
+    from s2r.core.errors import S2RError
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_200.hdf5")
+    ap.add_argument("--out", type=Path, required=True, help="folder for the rounds (a rerun continues)")
+    ap.add_argument("--rounds", type=int, default=3, help="DAgger rounds after the behaviour-cloning round 0 (3)")
+    ap.add_argument("--minutes", type=float, default=10.0, help="round 0's training minutes (10)")
+    ap.add_argument("--round-minutes", type=float, default=6.0, help="fine-tuning minutes per round (6)")
+    ap.add_argument("--collect-seeds", default="6000-6039", help="round 1's rollout seeds (6000-6039)")
+    ap.add_argument("--collect-steps", type=int, default=300, help="steps per rollout (300)")
+    ap.add_argument("--extra-fraction", type=float, default=0.5, help="share of each batch from the labels (0.5)")
+    ap.add_argument("--seeds", default="5000-5049", help="validation seeds of the closed loop (5000-5049)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    bad = [f"{n} = {v!r}: expected {e}" for n, v, ok, e in (
+        ("--rounds", args.rounds, args.rounds >= 0, "an integer >= 0"),
+        ("--minutes", args.minutes, np.isfinite(args.minutes) and args.minutes > 0, "> 0"),
+        ("--round-minutes", args.round_minutes, np.isfinite(args.round_minutes) and args.round_minutes > 0, "> 0"),
+        ("--collect-steps", args.collect_steps, args.collect_steps >= 4, "an integer >= 4"),
+        ("--extra-fraction", args.extra_fraction, 0.0 <= args.extra_fraction < 1.0, "a number in [0, 1)"),
+    ) if not ok]
+    if bad:
+        print(f"mlp_dagger: error: {bad[0]}", file=sys.stderr)
+        return 2
+    if not args.demos.is_file():
+        print(f"mlp_dagger: error: demonstrations {args.demos}: no such file", file=sys.stderr)
+        return 2
+    try:
+        seeds = parse_seed_range(args.seeds)
+        for k in range(1, args.rounds + 1):
+            from policy.pushl.dagger import check_training_seeds
+
+            check_training_seeds(seed_block(args.collect_seeds, k))
+        args.out.mkdir(parents=True, exist_ok=True)
+    except (S2RError, OSError, ValueError) as e:
+        print(f"mlp_dagger: error: {e}", file=sys.stderr)
+        return 2
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    X, Y, _ = windows(args.demos, "offset")
+    mx, sx = X.mean(0), X.std(0) + 1e-6
+    my, sy = Y.mean(0), Y.std(0) + 1e-6
+    stats = (mx, sx, my, sy)
+    xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
+    yt = torch.as_tensor((Y - my) / sy, dtype=torch.float32)
+    rows_path = args.out / "rounds.jsonl"
+    rows = [json.loads(line) for line in rows_path.read_text().splitlines()] if rows_path.is_file() else []
+    net, XE, YE = make_net(), np.zeros((0, 60)), np.zeros((0, 2 * K))
+    if rows:  # continue after the last finished round
+        saved = torch.load(args.out / f"round_{rows[-1]['round']}.pt", weights_only=False)
+        net.load_state_dict(saved["net"])
+        net.eval()
+        XE, YE = saved["labels_x"], saved["labels_y"]
+        print(f"mlp_dagger: continuing after round {rows[-1]['round']} ({len(XE)} labels)", file=sys.stderr)
+    for k in range(len(rows), args.rounds + 1):
+        row: dict = {"round": k, "demos": str(args.demos), "demo_windows": len(X)}
+        if k == 0:
+            row["train_steps"] = fit(net, xt, yt, args.minutes, desc="round 0 train")
+            row["train_minutes"] = args.minutes
+        else:
+            cs = seed_block(args.collect_seeds, k)
+            xk, yk, counts = collect(net, stats, cs, args.collect_steps)
+            XE, YE = np.concatenate([XE, xk]), np.concatenate([YE, yk])
+            row.update({"collect_seeds": f"{cs[0]}-{cs[-1]}", **counts, "labels_total": len(XE)})
+            xe = torch.as_tensor((XE - mx) / sx, dtype=torch.float32)
+            ye = torch.as_tensor((YE - my) / sy, dtype=torch.float32)
+            row["train_steps"] = fit(net, xt, yt, args.round_minutes, xe, ye, args.extra_fraction,
+                                     desc=f"round {k} fine-tune")
+            row["train_minutes"] = args.round_minutes
+        row.update({"seeds": args.seeds, **closed_loop(net, stats, seeds)})
+        tmp = args.out / f".round_{k}.pt.tmp"
+        torch.save({"net": net.state_dict(), "stats": stats, "labels_x": XE, "labels_y": YE}, tmp)
+        os.replace(tmp, args.out / f"round_{k}.pt")
+        rows.append(row)
+        with rows_path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(json.dumps(row) if args.json else
+              f"round {k}: {row['successes']}/{len(seeds)} solved, score {row['mean_score']:.3f}, "
+              f"{row['episodes_block_left_arena']} left the arena; labels so far {len(XE)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
