@@ -470,12 +470,14 @@ def test_interrupted_estimate_writes_nothing(tmp_path):
     # a small synthetic recording, outside the working folder
     src = tmp_path / "in"
     src.mkdir()
-    assert main(["synth", "record", "--out", str(src / "rec.h5"), "--frames", "4", "--no-robot"]) == 0
+    assert main(["synth", "record", "--out", str(src / "rec.h5"), "--frames", "6", "--no-robot"]) == 0
     work = tmp_path / "work"
     work.mkdir()
-    for k, delay in enumerate((0.0, 0.6)):
+    # at the start, and once two frames are done (a progress line, not a fixed delay: on a loaded
+    # machine a 0.6 s delay once landed after the whole estimate had finished)
+    for k, marker in enumerate(("estimate", "2/6")):
         rc, err = _interrupt(["estimate", str(src / "rec.h5"), "--rig", str(rec), "--out", "p.h5", "--rrd", "p.rrd"],
-                             work, "estimate", delay)
+                             work, marker, 0.0)
         _check_interrupted(rc, err)
         assert os.listdir(work) == [], k
 
