@@ -124,3 +124,17 @@ def test_inference_steps_sampler_trains_on_the_default_sampler_timesteps(tmp_pat
     assert _plan_calls(out, capsys) == 2
     assert main(args[:-4] + ["--timestep-sampler", "uniform", "--resume"]) == 2
     assert "diffusion.timestep_sampler cannot change" in capsys.readouterr().err
+
+
+def test_inverse_history_widens_the_inverse_model_of_a_new_run_only(tmp_path, capsys):
+    data, out, args, ck = _toy_run(tmp_path, "--inverse-history", "2")
+    assert ck["policy_config"]["inverse"]["T_h"] == 2
+    # (T_h + T_f) * 30 = (2 + 2) * 30 inputs to the first layer
+    first = [v for k, v in ck["model"].items() if k.startswith("inverse.") and k.endswith("0.weight")]
+    assert [tuple(w.shape) for w in first] == [(256, 120)]
+    assert _plan_calls(out, capsys) == 2
+    assert main(args[:-2] + ["--inverse-history", "1", "--resume"]) == 2
+    assert "inverse.T_h cannot change" in capsys.readouterr().err
+    assert main(["policy", "train", "--data", str(data), "--variant", "ours", "--out", str(tmp_path / "r3"),
+                 "--inverse-history", "3"]) == 2
+    assert "T_h = 3 must not exceed T_s = 2" in capsys.readouterr().err

@@ -51,6 +51,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--relative-states", action="store_true", default=None,
                    help="state variants: diffuse each state relative to the current one, scaled so the training "
                         "windows span [-1, 1] (finer sim units per normalised unit) (new runs only)")
+    p.add_argument("--inverse-history", type=at.int_in(1, 16, "a number of states"), default=None, metavar="T_H",
+                   help="ours: states up to the one acted from that the inverse model reads (T_h; at most T_s; "
+                        "default 1: a_t from s_t, s_t+1, s_t+2; 2 adds s_t-1, so the first action's velocity "
+                        "comes from the two observed states) (new runs only)")
     p.add_argument("--seed", type=at.seed, default=None, help="training RNG seed (default 0)")
     p.add_argument("--pusher-loss-weight", type=at.positive_float(), default=None,
                    help="weight of the 2 pusher entries in L_pred (state variants; default 1 = plain mean); "
@@ -203,6 +207,8 @@ def _train(args: argparse.Namespace) -> int:
         p_over["pusher_loss_weight"] = args.pusher_loss_weight
     if args.relative_states:
         p_over["relative_states"] = True
+    if args.inverse_history is not None:
+        p_over["inverse.T_h"] = args.inverse_history
     for key, attr in (("input_perturbation", "input_perturbation"), ("vlb_weight", "vlb_weight"),
                       ("t0_term", "t0_term"), ("t0_bin_width", "t0_bin_width"),
                       ("timestep_sampler", "timestep_sampler"), ("prediction_type", "prediction_type"),
