@@ -1,7 +1,7 @@
 """Diagnosis: where a state-diffusion plan loses its precision, one denoising step at a time.
 
     python benchmarks/policy_denoise.py --checkpoint C [--demos runs/demos_ps/ps_200.hdf5]
-        [--limit 85] [--fraction 0.9] [--t 2,10,25,50,75,99] [--json]
+        [--limit 85] [--fraction 0.9] [--t 2,10,25,50,75,99] [--readout-noise 1,2,4] [--json]
 
 At the takeover step k = round(f T) of each demonstration (``policy_handover.py``'s point)
 the true window of T_p states (the demonstration's, from step k - T_s + 1) is noised to
@@ -38,9 +38,11 @@ N = 4
 
 
 def denoise_errors(pol: Any, demos: list[dict[str, Any]], fraction: float, ts: list[int],
-                   seed: int = 0) -> dict[str, Any]:
+                   seed: int = 0, readout_noise: tuple[float, ...] = ()) -> dict[str, Any]:
     """The per-t medians described in the module doc for policy ``pol`` (a loaded ``ours``
-    :class:`policy.diffusion.runtime.DiffusionPolicy`) at the takeover windows of ``demos``."""
+    :class:`policy.diffusion.runtime.DiffusionPolicy`) at the takeover windows of ``demos``;
+    ``readout_noise``: sigmas (sim units) of Gaussian noise put on the true future pusher
+    positions (every predicted step, each axis) before the inverse read-out."""
     import torch
 
     from policy_handover import observations, takeover_window
@@ -71,6 +73,14 @@ def denoise_errors(pol: Any, demos: list[dict[str, Any]], fraction: float, ts: l
         return [float(v) for v in np.median(err, axis=0)]
 
     true_p = pusher(x0)
+    S_true = pol.state_norm.unnormalize(s0)
+    sens, gen_ro = [], torch.Generator().manual_seed(seed + 1)  # its own stream: the rows below stay as without it
+    for sigma in readout_noise:  # the read-out alone: true future states, the pusher entries noised
+        S = S_true.clone()
+        S[:, first + 1 :, pi : pi + 2] += sigma * torch.randn(S[:, first + 1 :, pi : pi + 2].shape, generator=gen_ro)
+        with torch.no_grad():
+            a = read_out(m.to_diffused(pol.state_norm.normalize(S)))
+        sens.append({"sigma": sigma, "action_error": med(np.linalg.norm(a - A, axis=2))})
     rows = []
     with torch.no_grad():
         floor = med(np.linalg.norm(read_out(x0) - A, axis=2))
@@ -83,7 +93,8 @@ def denoise_errors(pol: Any, demos: list[dict[str, Any]], fraction: float, ts: l
                          "input_noise_pusher": med(np.linalg.norm(pusher(x_t) - true_p, axis=2)),
                          "pusher_error": med(np.linalg.norm(pusher(x0_hat) - true_p, axis=2)),
                          "action_error": med(np.linalg.norm(read_out(x0_hat) - A, axis=2))})
-    return {"windows": len(x0), "fraction": fraction, "inverse_on_true_states": floor, "by_t": rows}
+    return {"windows": len(x0), "fraction": fraction, "inverse_on_true_states": floor, "by_t": rows,
+            "readout_noise": sens}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,9 +110,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="takeover point, fraction of each demonstration (default 0.9)")
     ap.add_argument("--t", type=at.int_list(0, None, "diffusion steps"), default=[2, 10, 25, 50, 75, 99],
                     help="diffusion steps, comma list (default 2,10,25,50,75,99)")
+    ap.add_argument("--readout-noise", type=at.float_list(None, "noise sigmas (sim units)"), default=[],
+                    help="also read the actions out of the true future states with the pusher positions "
+                         "noised by these sigmas (sim units, comma list): the inverse model's amplification")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args(argv)
     try:
+        if any(v < 0 for v in args.readout_noise):
+            raise S2RError(f"--readout-noise {min(args.readout_noise):g}: sigmas must be >= 0")
         from policy.diffusion.runtime import load_policy_from_checkpoint
         from policy.pushl.demos import read_demos
 
@@ -112,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         if max(args.t) >= T:
             raise S2RError(f"--t {max(args.t)}: the checkpoint's diffusion has steps 0..{T - 1}")
         demos = sorted(read_demos(args.demos)[0], key=lambda d: d["seed"])[: args.limit]
-        res = denoise_errors(pol, demos, args.fraction, args.t)
+        res = denoise_errors(pol, demos, args.fraction, args.t, readout_noise=tuple(args.readout_noise))
     except S2RError as exc:
         print(f"policy_denoise: error: {exc}", file=sys.stderr)
         return 2
@@ -130,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|")
     for r in res["by_t"]:
         print(f"| {r['t']} | {fmt(r['input_noise_pusher'])} | {fmt(r['pusher_error'])} | {fmt(r['action_error'])} |")
+    for r in res["readout_noise"]:
+        print(f"read-out of the true future, pusher positions noised by sigma {r['sigma']:g}: action error "
+              f"{fmt(r['action_error'])}")
     return 0
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -39,6 +40,17 @@ def test_noise_grows_with_t_and_every_error_is_reported(ckpt):
     assert len(res["inverse_on_true_states"]) == policy_denoise.N
 
 
+def test_readout_noise_row_is_the_floor_at_zero_and_grows_with_sigma(ckpt):
+    pol = load_policy_from_checkpoint(ckpt)
+    demos = read_demos(DEMOS)[0][:3]
+    res = policy_denoise.denoise_errors(pol, demos, 0.9, [50], readout_noise=(0.0, 50.0))
+    zero, big = res["readout_noise"]
+    assert zero["sigma"] == 0.0 and np.allclose(zero["action_error"], res["inverse_on_true_states"])
+    assert np.mean(big["action_error"]) > np.mean(zero["action_error"])
+    # the noise has its own random stream: the per-t rows are the ones measured without it
+    assert res["by_t"] == policy_denoise.denoise_errors(pol, demos, 0.9, [50])["by_t"]
+
+
 def test_refusals_are_one_line(ckpt, capsys):
     assert policy_denoise.main(["--checkpoint", str(ckpt), "--demos", str(DEMOS), "--t", "100"]) == 2
     assert "--t 100: the checkpoint's diffusion has steps 0..99" in capsys.readouterr().err
@@ -46,6 +58,8 @@ def test_refusals_are_one_line(ckpt, capsys):
     assert "no such file" in capsys.readouterr().err
     assert policy_denoise.main(["--checkpoint", str(ckpt), "--demos", str(ROOT / "README.md")]) == 2
     assert "not an HDF5 file" in capsys.readouterr().err
+    assert policy_denoise.main(["--checkpoint", str(ckpt), "--readout-noise", "-1"]) == 2
+    assert "--readout-noise -1: sigmas must be >= 0" in capsys.readouterr().err
 
 
 def test_relative_states_are_measured_in_absolute_sim_units(tmp_path):
