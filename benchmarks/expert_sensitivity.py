@@ -39,8 +39,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-#: lever arm (sim units) that turns a position nudge eps into an angle nudge eps / ANGLE_ARM (rad)
-ANGLE_ARM = 50.0
 #: targets compared per plan (T_a of the shipped policies)
 K = 4
 #: a change above this (sim units) counts the state as sensitive
@@ -48,17 +46,11 @@ SENSITIVE = 5.0
 
 
 def nudged(snap: tuple, eps: float, rng: np.random.Generator) -> tuple:
-    """A :meth:`PushLEnv.save` snapshot with block positions and the pusher moved by
-    N(0, eps^2) per axis (sim units) and block angles by N(0, (eps / ANGLE_ARM)^2) (rad);
-    velocities unchanged. eps = 0 returns the same values."""
-    s = list(snap)
-    for j in range(2):
-        s[6 * j] += rng.normal() * eps
-        s[6 * j + 1] += rng.normal() * eps
-        s[6 * j + 2] += rng.normal() * eps / ANGLE_ARM
-    s[12] += rng.normal() * eps
-    s[13] += rng.normal() * eps
-    return tuple(s)
+    """A :meth:`PushLEnv.save` snapshot nudged by one draw of
+    :func:`policy.pushl.expert_smoothed.nudge_offsets` (size eps); velocities unchanged."""
+    from policy.pushl.expert_smoothed import nudge_offsets, nudge_snapshot
+
+    return nudge_snapshot(snap, nudge_offsets(eps, rng)[0])
 
 
 def plan_with_decision(expert: Any, env: Any) -> tuple[np.ndarray, tuple]:
@@ -68,7 +60,7 @@ def plan_with_decision(expert: Any, env: Any) -> tuple[np.ndarray, tuple]:
     expert.reset()
     expert.log = []
     targets = np.asarray(expert.plan_from(env), dtype=float)[:K]
-    if not expert.log:
+    if not expert.log or expert.log[-1][0] == "backoff":
         return targets, ("backoff",)
     e = expert.log[-1]
     return targets, (e[0], e[1], e[2], e[3], e[7], e[8])
@@ -94,18 +86,20 @@ def plan_change(P: np.ndarray, Q: np.ndarray) -> tuple[float, float]:
 
 
 def measure(demos: list[dict[str, Any]], states: int, eps_list: list[float], repeats: int,
-            seed: int = 0, progress: bool = True) -> list[dict[str, Any]]:
+            seed: int = 0, progress: bool = True, expert: str = "expert") -> list[dict[str, Any]]:
     """Per state: the demonstration seed, step, observations (2, 30) and next K actions,
-    and per eps the changes and decisions of each repeat."""
+    and per eps the changes and decisions of each repeat. ``expert``: an expert spec of
+    :func:`policy.pushl.policy.load_expert` based on the state expert ("expert",
+    "expert-smoothed", with or without ``:FIELD=VALUE`` overrides)."""
     from tqdm import tqdm
 
     from policy.pushl.env import PushLEnv
-    from policy.pushl.expert_state import StateExpert
+    from policy.pushl.policy import load_expert
 
     sys.path.append(str(ROOT / "benchmarks"))
     from policy_handover import observations
 
-    ex = StateExpert()
+    ex = load_expert(expert)
     ex.debug = True
     rng = np.random.default_rng(seed)
     rows: list[dict[str, Any]] = []
@@ -129,7 +123,8 @@ def measure(demos: list[dict[str, Any]], states: int, eps_list: list[float], rep
             snap = env.save()
             P, dec = plan_with_decision(ex, env)
             row = {"seed": int(d["seed"]), "step": int(k), "obs": obs[[k - 1, k]], "actions": acts[k : k + K],
-                   "decision": dec, "by_eps": {}}
+                   "decision": dec, "phase": int(dec[0] if len(dec) > 1 else ex.phase), "margin": placement_margin(ex, env.block_poses()),
+                   "by_eps": {}}
             for eps in eps_list:
                 out = []
                 for _ in range(repeats):
@@ -144,6 +139,34 @@ def measure(demos: list[dict[str, Any]], states: int, eps_list: list[float], rep
             bar.update(1)
     bar.close()
     return rows
+
+
+def placement_margin(expert: Any, poses: np.ndarray) -> float:
+    """How far (sim units) the first block of ``expert``'s plan for ``poses`` lies inside the
+    tolerance that keeps phase 2 (``place_slack`` x the placing tolerance; negative:
+    outside): the smaller of the position margin and the angle margin times
+    :data:`policy.pushl.expert_smoothed.ANGLE_ARM` (the units a nudge of that size moves)."""
+    from policy.pushl.expert import cog_world, target_poses, wrap
+    from policy.pushl.expert_smoothed import ANGLE_ARM
+    from transforms.blocks import BLOCK_NAMES
+
+    cfg = expert.cfg
+    swapped, f = expert.choose_plan(poses)
+    T = target_poses(swapped)
+    name = BLOCK_NAMES[f]
+    ef = float(np.linalg.norm(cog_world(name, poses[f]) - cog_world(name, T[f])))
+    af = abs(wrap(poses[f, 2] - T[f, 2]))
+    slack = max(1.0, float(getattr(cfg, "place_slack", 1.0)))
+    return min(slack * cfg.place_pos_tol - ef, (slack * cfg.place_ang_tol - af) * ANGLE_ARM)
+
+
+def placement_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """At the states planned in phase 2 or 3: how many, the median :func:`placement_margin`
+    (sim units) and the share within 1 unit of the boundary that sends them back to phase 1."""
+    m = np.array([r["margin"] for r in rows if r["phase"] >= 2])
+    return {"states_phase_2_3": int(len(m)),
+            "margin_median": float(np.median(m)) if len(m) else None,
+            "within_1_unit": float(np.mean(np.abs(m) < 1.0)) if len(m) else None}
 
 
 def worst_changes(rows: list[dict[str, Any]], eps: float) -> np.ndarray:
@@ -202,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_plan_starts_100.hdf5",
                     help="state-expert demonstrations that record plan_start")
+    ap.add_argument("--expert", type=at.expert_spec, default="expert", metavar="NAME[:FIELD=VALUE,...]",
+                    help="the state expert (default), expert-smoothed (the medoid of its plans from nudged "
+                         "states), either with config overrides (e.g. expert:place_slack=2)")
     ap.add_argument("--states", type=at.int_in(1, 100000, "a number of states"), default=200)
     ap.add_argument("--eps", type=at.float_list(None, "nudge sizes (sim units)"), default=[0.0, 0.5, 1.0, 2.0],
                     help="nudge sizes, sim units, comma list (default 0,0.5,1,2)")
@@ -216,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if any(not (0.0 <= e <= 50.0) for e in args.eps):
             raise S2RError(f"--eps {args.eps}: each nudge must lie in [0, 50] sim units")
+        if args.expert.partition(":")[0] == "expert-legacy":
+            raise S2RError("--expert expert-legacy: the legacy planner does not plan from the state alone "
+                           "(no plan_from); measure expert or expert-smoothed")
         if args.checkpoint is not None and args.split_eps not in args.eps:
             given = ", ".join(f"{e:g}" for e in args.eps)
             raise S2RError(f"--split-eps {args.split_eps:g}: must be one of --eps ({given})")
@@ -225,14 +254,14 @@ def main(argv: list[str] | None = None) -> int:
 
         demos, _ = read_demos(args.demos)
         t0 = time.time()
-        rows = measure(demos, args.states, args.eps, args.repeats, seed=args.seed)
+        rows = measure(demos, args.states, args.eps, args.repeats, seed=args.seed, expert=args.expert)
         split = policy_split(args.checkpoint, rows, args.split_eps) if args.checkpoint else None
     except S2RError as exc:
         print(f"expert_sensitivity: error: {exc}", file=sys.stderr)
         return 2
     summary = summarize(rows, args.eps)
-    out = {"demos": str(args.demos), "states": len(rows), "repeats": args.repeats, "minutes": (time.time() - t0) / 60,
-           "by_eps": summary, "policy": split}
+    out = {"expert": args.expert, "demos": str(args.demos), "states": len(rows), "repeats": args.repeats, "minutes": (time.time() - t0) / 60,
+           "by_eps": summary, "placement": placement_summary(rows), "policy": split}
     if args.json:
         print(json.dumps(out, indent=1))
     else:
@@ -248,6 +277,11 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(f"| {s['eps']:g} | {s['first_change_median']:.2f} / {s['first_change_p90']:.2f} | "
                      f"{s['max_change_median']:.2f} | {s['states_over_5']:.0%} | {s['states_over_20']:.0%} | "
                      + ", ".join(f"{k} {v}" for k, v in s["changed_decision"].items()) + " |")
+    pl = result.get("placement")
+    if pl and pl["states_phase_2_3"]:
+        lines.append(f"\nphase 2-3 states: {pl['states_phase_2_3']}; the first block lies a median "
+                     f"{pl['margin_median']:.2f} units inside the phase-2 tolerance, "
+                     f"{pl['within_1_unit']:.0%} within 1 unit of it")
     split = result.get("policy")
     if split:
         for name in ("stable", "sensitive"):

@@ -125,19 +125,32 @@ class NearestNeighbour:
         return self
 
 
-def train_mlp(xt, yt, minutes: float):
-    """(net, steps): the 3 x 512 SiLU MLP trained with Adam on the MSE for ``minutes``."""
+def make_net():
+    """The 3 x 512 SiLU MLP: (s_{t-1}, s_t) (60 numbers) -> the next K targets (2 K numbers)."""
+    import torch
+
+    return torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
+                               torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
+
+
+def fit(net, xt, yt, minutes: float, xe=None, ye=None, extra_fraction: float = 0.0, desc: str = "mlp train") -> int:
+    """Adam (lr 1e-3, batch 256) on the normalised MSE for ``minutes``; with labels (xe, ye)
+    a fraction ``extra_fraction`` of each batch is drawn from them. Returns the steps."""
     import torch
     from tqdm import tqdm
 
-    net = torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
-                              torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    n_extra = 0 if xe is None or len(xe) == 0 else int(round(256 * extra_fraction))
     t0, steps = time.time(), 0
-    bar = tqdm(total=int(minutes * 60), desc="mlp train", unit="s", dynamic_ncols=True)
+    bar = tqdm(total=int(minutes * 60), desc=desc, unit="s", dynamic_ncols=True)
+    net.train()
     while time.time() - t0 < minutes * 60:
-        idx = torch.randint(0, len(xt), (256,))
-        loss = torch.nn.functional.mse_loss(net(xt[idx]), yt[idx])
+        idx = torch.randint(0, len(xt), (256 - n_extra,))
+        x, y = xt[idx], yt[idx]
+        if n_extra:
+            j = torch.randint(0, len(xe), (n_extra,))
+            x, y = torch.cat([x, xe[j]]), torch.cat([y, ye[j]])
+        loss = torch.nn.functional.mse_loss(net(x), y)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -147,7 +160,15 @@ def train_mlp(xt, yt, minutes: float):
             bar.set_postfix(loss=f"{loss.item():.4f}", steps=steps)
             bar.refresh()
     bar.close()
-    return net.eval(), steps
+    net.eval()
+    return steps
+
+
+def train_mlp(xt, yt, minutes: float):
+    """(net, steps): :func:`make_net` trained by :func:`fit` on the demonstrations alone."""
+    net = make_net()
+    steps = fit(net, xt, yt, minutes)
+    return net, steps
 
 
 def _episode(args):

@@ -35,54 +35,15 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.append(str(ROOT / "benchmarks"))  # after the project: benchmarks/perception.py and policy.py must not shadow packages
 
-from mlp_baseline import K, MLPPolicy, windows  # noqa: E402
-
-
-def make_net():
-    import torch
-
-    return torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
-                               torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
-
-
-def fit(net, xt, yt, minutes: float, xe=None, ye=None, extra_fraction: float = 0.0, desc: str = "mlp train") -> int:
-    """Adam (lr 1e-3, batch 256) on the normalised MSE for ``minutes``; with labels (xe, ye)
-    a fraction ``extra_fraction`` of each batch is drawn from them. Returns the steps."""
-    import torch
-    from tqdm import tqdm
-
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    n_extra = 0 if xe is None or len(xe) == 0 else int(round(256 * extra_fraction))
-    t0, steps = time.time(), 0
-    bar = tqdm(total=int(minutes * 60), desc=desc, unit="s", dynamic_ncols=True)
-    net.train()
-    while time.time() - t0 < minutes * 60:
-        idx = torch.randint(0, len(xt), (256 - n_extra,))
-        x, y = xt[idx], yt[idx]
-        if n_extra:
-            j = torch.randint(0, len(xe), (n_extra,))
-            x, y = torch.cat([x, xe[j]]), torch.cat([y, ye[j]])
-        loss = torch.nn.functional.mse_loss(net(x), y)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        steps += 1
-        if steps % 200 == 0:
-            bar.n = int(time.time() - t0)
-            bar.set_postfix(loss=f"{loss.item():.4f}", steps=steps)
-            bar.refresh()
-    bar.close()
-    net.eval()
-    return steps
+from mlp_baseline import K, MLPPolicy, fit, make_net, windows  # noqa: E402
 
 
 def closed_loop(net, stats, seeds) -> dict:

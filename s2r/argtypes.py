@@ -298,3 +298,19 @@ def perturbation(text: str):
 
 
 perturbation.__name__ = "perturbation"
+
+
+def expert_spec(text: str) -> str:
+    """An expert spec, ``NAME[:FIELD=VALUE,...]`` (:func:`policy.pushl.policy.parse_expert_spec`),
+    checked at parse time and returned as given."""
+    from policy.pushl.policy import parse_expert_spec
+    from s2r.core.errors import S2RError
+
+    try:
+        parse_expert_spec(text)
+    except S2RError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+expert_spec.__name__ = "expert spec"

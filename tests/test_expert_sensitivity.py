@@ -61,3 +61,38 @@ def test_bad_arguments_are_one_line(capsys):
     assert "checkpoint nope.pt: no such file" in capsys.readouterr().err
     assert es.main(["--checkpoint", str(ROOT / "fixtures/policy/ours.pt"), "--eps", "0,2", "--split-eps", "1"]) == 2
     assert "--split-eps 1: must be one of --eps (0, 2)" in capsys.readouterr().err
+
+
+def test_a_back_off_plan_reads_as_the_backoff_decision():
+    class Backs:
+        def reset(self):
+            pass
+
+        def plan_from(self, env):
+            self.log.append((2, (False, 0), 1, "S", 1.0, 0.5, 8, False, False))  # a push tried first
+            self.log.append(("backoff", 2))  # then the back-off was executed
+            return [np.array([1.0, 2.0])] * 6
+
+    targets, dec = es.plan_with_decision(Backs(), None)
+    assert dec == ("backoff",) and targets.shape == (es.K, 2)
+
+
+def test_placement_margin_is_the_distance_inside_the_phase_two_tolerance():
+    from policy.pushl.expert import cog_world, target_poses
+    from policy.pushl.expert_state import StateExpert, StateExpertConfig
+    from transforms.blocks import BLOCK_NAMES
+
+    T = target_poses(False)
+    poses = T.copy()
+    poses[1] = (120.0, 400.0, 0.0)
+    ex = StateExpert()
+    assert ex.choose_plan(poses) == (False, 0)
+    tol = ex.cfg.place_pos_tol
+    assert np.isclose(es.placement_margin(ex, poses), min(tol, ex.cfg.place_ang_tol * 50.0))
+    poses[0, 0] += 2.0  # 2 units off: 1.5 inside the 3.5-unit tolerance (the angle margin is 2)
+    assert np.isclose(np.linalg.norm(cog_world(BLOCK_NAMES[0], poses[0]) - cog_world(BLOCK_NAMES[0], T[0])), 2.0)
+    assert np.isclose(es.placement_margin(ex, poses), tol - 2.0)
+    slack = StateExpert(StateExpertConfig(place_slack=2.0))
+    assert np.isclose(es.placement_margin(slack, poses), min(2 * tol - 2.0, 2 * 0.04 * 50.0))
+    rows = [{"phase": 2, "margin": 0.5}, {"phase": 3, "margin": 3.0}, {"phase": 1, "margin": -9.0}]
+    assert es.placement_summary(rows) == {"states_phase_2_3": 2, "margin_median": 1.75, "within_1_unit": 0.5}

@@ -65,3 +65,29 @@ def test_generate_demos_with_workers_takes_the_first_successful_seeds(tmp_path, 
     assert got == [1000, 1001, 1003, 1004, 1006]
     assert summary["demos"] == 5 and summary["attempted"] == 7
     assert summary["success_rate"] == pytest.approx(5 / 7)
+
+
+def test_impatient_gives_up_in_phase_one_unless_the_first_block_is_only_refined():
+    from policy.pushl.demos import _GiveUp, _Impatient
+
+    class Expert:
+        phase, refining, planned = 1, False, True
+
+        def reset(self):
+            pass
+
+        def act(self, obs, env):
+            return np.zeros(2)
+
+    class Env:
+        steps = 280
+
+    ex = Expert()
+    pol = _Impatient(ex, 280)
+    with pytest.raises(_GiveUp):
+        pol.act(None, Env())
+    ex.refining = True  # phase 1 only because a placing push in contact goes on
+    assert pol.act(None, Env()).tolist() == [0.0, 0.0] and pol.plan_start == [True]
+    ex.phase, ex.refining = 2, False
+    Env.steps = 279
+    assert pol.act(None, Env()).shape == (2,)

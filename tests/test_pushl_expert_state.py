@@ -96,3 +96,54 @@ def test_config_and_loader() -> None:
         load_policy("fixtures/policy/ours.pt", replan_every=4)
     with pytest.raises(S2RError, match="unknown expert"):
         load_expert("oracle")
+
+
+def test_place_slack_keeps_phase_two_unless_a_placing_push_goes_on() -> None:
+    from policy.pushl.expert import cog_world, target_poses
+    from transforms.blocks import BLOCK_NAMES
+
+    T = target_poses(False)
+    tol = StateExpertConfig().place_pos_tol
+    poses = T.copy()
+    poses[1] = (120.0, 400.0, 0.0)  # the second block far off its corridor (coverage 0.58)
+    g0 = cog_world(BLOCK_NAMES[0], T[0])
+    poses[0, 0] += 1.5 * tol  # the first block 1.5 tolerances from its goal
+    assert np.isclose(np.linalg.norm(cog_world(BLOCK_NAMES[0], poses[0]) - g0), 1.5 * tol)
+    plan = (False, 0)
+    shipped = StateExpert()
+    slack = StateExpert(StateExpertConfig(place_slack=2.0))
+    assert shipped.phase_from(poses, plan) == 1  # outside 1x: place it again
+    assert slack.phase_from(poses, plan) == 2  # within 2x: go on to staging
+    assert slack.phase_from(poses, plan, touching_first=True) == 1  # a placing push goes on
+    poses[0, 0] += 1.0 * tol  # 2.5 tolerances: outside the slack as well
+    assert slack.phase_from(poses, plan) == 1
+    poses[0, 0] = T[0, 0]  # placed exactly
+    assert shipped.phase_from(poses, plan, touching_first=True) == 2  # the shipped rule ignores contact
+    assert slack.phase_from(poses, plan, touching_first=True) == 1
+
+
+def test_expert_spec_overrides_config_fields() -> None:
+    from policy.pushl.policy import expert_config, parse_expert_spec
+
+    assert parse_expert_spec("expert") == ("expert", {})
+    assert parse_expert_spec("expert:place_slack=2, backoff = 25") == ("expert", {"place_slack": 2.0, "backoff": 25.0})
+    ex = load_expert("expert:place_slack=2,staging_distance=50", replan_every=2)
+    assert (ex.cfg.place_slack, ex.cfg.staging_distance, ex.cfg.replan_every) == (2.0, 50.0, 2)
+    assert load_expert("expert-smoothed:samples=3").cfg.samples == 3
+    assert expert_config("expert:place_slack=2.5")["place_slack"] == 2.5
+    assert expert_config("expert-legacy")["place_pos_tol"] == StateExpertConfig().place_pos_tol
+    for spec, needle in (
+        ("nope:place_slack=2", "unknown expert 'nope'"),
+        ("expert:place_slak=2", "'place_slak' is not a numeric field of expert's config"),
+        ("expert:replan_every=2", "'replan_every' is not a numeric field"),  # it has its own option
+        ("expert:corridor_lat=2", "'corridor_lat' is not a numeric field"),  # a tuple field
+        ("expert:place_slack=inf", "place_slack='inf': expected a finite number"),
+        ("expert:place_slack", "'place_slack' is not FIELD=VALUE"),
+        ("expert:place_slack=2,place_slack=3", "place_slack given twice"),
+        ("expert-smoothed:samples=2.5", "samples='2.5': expected an integer"),
+        ("expert-smoothed:samples=-1", "samples must be >= 0"),
+        ("expert-legacy:place_slack=2", "the legacy planner takes no FIELD=VALUE options"),
+    ):
+        with pytest.raises(S2RError, match=None) as info:
+            load_expert(spec)
+        assert needle in str(info.value), (spec, str(info.value))

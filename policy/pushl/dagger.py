@@ -33,7 +33,7 @@ from policy.diffusion.dataset import window_indices
 from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import refuse_test_seeds, run_episode
 from policy.pushl.perturbed_expert import PerturbConfig, PerturbedExpert
-from policy.pushl.policy import Policy, load_expert, uses_env
+from policy.pushl.policy import Policy, expert_config, load_expert, uses_env
 from policy.pushl.task import reset_state
 from s2r.core.errors import S2RError
 
@@ -265,11 +265,7 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
     T_p = pcfg.T_p
     label_s = float(sum(e["label_seconds"] for e in eps))
     stack = (lambda k, shape, dt: np.stack([w[k] for w in wins]).astype(dt) if wins else np.zeros(shape, dt))
-    expert_cfg = {}
-    try:
-        expert_cfg = asdict(load_expert(expert, replan_every).cfg)  # type: ignore[attr-defined]
-    except (AttributeError, TypeError):
-        pass
+    expert_cfg = expert_config(expert, replan_every)
     counts = {
         "episodes": len(eps), "windows": len(wins), "successes": int(sum(e["success"] for e in eps)),
         "labels": len(wins), "expert_targets_per_label": T_p - pcfg.T_s + 1,

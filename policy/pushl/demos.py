@@ -50,7 +50,9 @@ class _GiveUp(Exception):
 
 
 class _Impatient:
-    """Wraps the expert; gives up on episodes whose first block is not placed by ``limit`` steps."""
+    """Wraps the expert; gives up on episodes whose first block is not placed by ``limit`` steps
+    (phase 1, unless the state expert is only refining a block already within its phase-2
+    tolerance: ``StateExpert.refining``)."""
 
     def __init__(self, expert, limit: int) -> None:
         self.expert, self.limit = expert, limit
@@ -61,8 +63,8 @@ class _Impatient:
         self.plan_start = []
 
     def act(self, obs, env):
-        if env.steps >= self.limit and self.expert.phase == 1:
-            raise _GiveUp
+        if env.steps >= self.limit and self.expert.phase == 1 and not getattr(self.expert, "refining", False):
+            raise _GiveUp  # (a state expert refining a first block that is already placed goes on)
         a = self.expert.act(obs, env)
         if hasattr(self.expert, "planned"):  # the state expert says whether it planned at this step
             self.plan_start.append(bool(self.expert.planned))
@@ -253,11 +255,7 @@ def write_demos(out: str | os.PathLike, demos: list[dict[str, Any]], **meta: Any
 
     from s2r.core.atomic import atomic_path
 
-    kind = meta.get("expert", "expert")
-    if kind == "expert":
-        from policy.pushl.expert_state import StateExpertConfig as Config
-    else:
-        from policy.pushl.expert import ExpertConfig as Config
+    from policy.pushl.policy import expert_config
 
     env_args = {
         "env_name": "PushL",
@@ -272,7 +270,7 @@ def write_demos(out: str | os.PathLike, demos: list[dict[str, Any]], **meta: Any
         "actions": "absolute pusher target (u, v), sim units, 10 Hz",
         "units": "sim units (1 unit = 1 mm by default), radians",
         **meta,
-        "expert_config": asdict(Config()),
+        "expert_config": expert_config(meta.get("expert", "expert"), meta.get("replan_every")),
     }
     kw = dict(compression="gzip", compression_opts=4, shuffle=True)
     with atomic_path(out, suffix=".hdf5") as tmp:

@@ -93,6 +93,8 @@ class StateExpertConfig(ExpertConfig):
     restage_steps: tuple[float, ...] = (30.0, 60.0, 90.0)  # fall-back minimum staging distances (+)
     backoff: float = 30.0  # recovery step away from the blocks (sim units)
     replan_every: int | None = 4  # act: re-plan from the state after this many targets
+    place_slack: float = 1.0  # phase 2 accepts the first block within this x the placing tolerance
+    # (> 1: unless the pusher touches it, when phase 1 refines it on while a push improves it)
 
 
 class StateExpert(ExpertPolicy):
@@ -110,6 +112,7 @@ class StateExpert(ExpertPolicy):
     def reset(self) -> None:
         super().reset()
         self.pending: list[NDArray[np.float64]] = []
+        self.refining = False
         self._restage = 0.0  # extra minimum staging distance of the current fall-back (one call)
 
     # ------------------------------------------------------------ state rules
@@ -145,8 +148,10 @@ class StateExpert(ExpertPolicy):
         af = abs(wrap(poses[f, 2] - T[f, 2]))
         return ef < slack * cfg.place_pos_tol and af < slack * cfg.place_ang_tol
 
-    def phase_from(self, poses: NDArray[np.float64], plan: tuple[bool, int]) -> int:
-        """The phase (1, 2 or 3) of ``poses`` under ``plan`` (see the module doc)."""
+    def phase_from(self, poses: NDArray[np.float64], plan: tuple[bool, int], touching_first: bool = False) -> int:
+        """The phase (1, 2 or 3) of ``poses`` under ``plan`` (see the module doc).
+        ``touching_first``: the pusher touches the first block (with ``place_slack`` > 1 a
+        placing push in progress goes on, whatever the tolerance, while it improves)."""
         cfg = self.cfg
         swapped, f = plan
         s = 1 - f
@@ -156,6 +161,10 @@ class StateExpert(ExpertPolicy):
         inserting = self._in_corridor(s, poses, T) or evaluate_poses(poses)["coverage"] > cfg.insert_coverage
         if inserting:
             return 3
+        if cfg.place_slack > 1.0:
+            if touching_first:
+                return 1
+            return 2 if self._first_placed(poses, plan, cfg.place_slack) else 1
         return 2 if self._first_placed(poses, plan, 1.0) else 1
 
     def _in_corridor(self, s: int, poses: NDArray[np.float64], T: NDArray[np.float64]) -> bool:
@@ -279,13 +288,17 @@ class StateExpert(ExpertPolicy):
         vel = np.array(snap[14:16], dtype=float)
         plan = self.choose_plan(poses)
         self.plan = plan
-        self.phase = self.phase_from(poses, plan)
-        self.escape = None
-        self.relaxed = False
         swapped, f = plan
         s = 1 - f
         T = target_poses(swapped)
         touch = self._touching(poses, agent)
+        self.phase = self.phase_from(poses, plan, touch is not None and touch[0] == f)
+        #: phase 1 only because a placing push in contact goes on (``place_slack`` > 1): the
+        #: first block is already within the phase-2 tolerance
+        self.refining = (self.phase == 1 and self.cfg.place_slack > 1.0
+                         and self._first_placed(poses, plan, self.cfg.place_slack))
+        self.escape = None
+        self.relaxed = False
         phases = [self.phase]
         if self.phase == 1 and self._first_placed(poses, plan, self.cfg.insert_slack):
             phases.append(2)  # nothing improves the first block's fine placement: go on

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from policy.diffusion.config import PREDICTION_TYPES, SAMPLERS, T0_TERMS, TIMESTEP_SAMPLERS, WINDOW_SETS
+from policy.pushl.policy import EXPERTS
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.core.errors import S2RError
@@ -120,8 +121,9 @@ def register(subparsers: Any) -> None:
     c.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per rollout (default 500)")
     c.add_argument("--workers", type=at.positive_int(), default=1,
                    help="parallel processes (the file does not depend on it; default 1)")
-    c.add_argument("--expert", choices=["expert", "expert-legacy"], default="expert",
-                   help="labelling expert (default: the state expert)")
+    c.add_argument("--expert", type=at.expert_spec, default="expert", metavar="NAME[:FIELD=VALUE,...]",
+                   help=f"labelling expert: {', '.join(EXPERTS)}, optionally with config overrides "
+                        "(e.g. expert:place_slack=2; default: the state expert)")
     c.add_argument("--replan-every", type=at.positive_int(), default=4,
                    help="the expert re-plans from the state after this many targets (default 4)")
     c.add_argument("--actor", choices=["policy", "perturbed-expert"], default="policy",

@@ -7,14 +7,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from policy.pushl.policy import EXPERTS
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.core.errors import S2RError
 from s2r.core.json_file import load_json
 
 
-POLICY_HELP = ("'expert' (plans from the state alone), 'expert-legacy' (the planner with memory) "
-               "or a .pt checkpoint (default: expert)")
+POLICY_HELP = ("'expert' (plans from the state alone), 'expert-smoothed' (the medoid of its plans from "
+               "nudged states, 9x the planning time), 'expert-legacy' (the planner with memory) "
+               "or a .pt checkpoint; an expert may take config overrides, e.g. expert:place_slack=2 "
+               "(default: expert)")
+
 
 
 def register(subparsers: Any) -> None:
@@ -40,8 +44,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--workers", type=at.int_in(1, 256, "a number of processes"), default=2,
                    help="worker processes (default 2)")
     p.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
-    p.add_argument("--expert", choices=("expert", "expert-legacy"), default="expert",
-                   help="the demonstrator (default: expert, the state-consistent planner)")
+    p.add_argument("--expert", type=at.expert_spec, default="expert", metavar="NAME[:FIELD=VALUE,...]",
+                   help=f"the demonstrator: {', '.join(EXPERTS)}, optionally with config overrides "
+                        "(e.g. expert:place_slack=2; default: expert, the state-consistent planner)")
     p.add_argument("--replan-every", type=at.positive_int(), default=None, metavar="K",
                    help="the demonstrator re-plans from the state every K steps "
                         "(default: the state expert's 4; the legacy planner keeps its memory)")

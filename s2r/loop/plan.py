@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from policy.pushl.policy import EXPERTS, load_policy, uses_env
+from policy.pushl.policy import is_expert_spec, load_policy, uses_env
 from s2r.core.errors import S2RError
 from s2r.defaults import FIXTURES
 
@@ -60,7 +60,7 @@ class Planner:
 def resolve_policy(spec: str) -> Any:
     """``"expert"`` / ``"expert-legacy"`` or a checkpoint path -> a Push-L policy; a clear
     error when missing."""
-    if spec not in EXPERTS and not Path(spec).is_file():
+    if not is_expert_spec(spec) and not Path(spec).is_file():
         hint = " (the shipped checkpoint; train one with `s2r policy train` or use --policy expert)" if Path(spec) == DEFAULT_POLICY else ""
         raise S2RError(f"policy checkpoint {spec} does not exist{hint}")
     return load_policy(spec)

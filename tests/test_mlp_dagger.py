@@ -1,0 +1,35 @@
+"""benchmarks/mlp_dagger.py: its round seed blocks and its refusals, before any work."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.append(str(ROOT / "benchmarks"))
+import mlp_dagger as md  # noqa: E402
+
+DEMOS = ROOT / "fixtures/demos/pushl_expert_plan_starts_1223_15.hdf5"
+
+
+def test_round_k_shifts_the_seed_range_by_its_size():
+    assert md.seed_block("6000-6029", 1) == list(range(6000, 6030))
+    assert md.seed_block("6000-6029", 3) == list(range(6060, 6090))
+    assert md.seed_block("10,12", 2) == [12, 14]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--rounds", "-1"], "--rounds = -1: expected an integer >= 0"),
+    (["--minutes", "nan"], "--minutes = nan: expected > 0"),
+    (["--extra-fraction", "1"], "--extra-fraction = 1.0: expected a number in [0, 1)"),
+    (["--collect-steps", "3"], "--collect-steps = 3: expected an integer >= 4"),
+    (["--demos", "no/such.hdf5"], "demonstrations no/such.hdf5: no such file"),
+    (["--collect-seeds", "99980-99999", "--rounds", "2"], "100000"),  # round 2 would reach the test seeds
+])
+def test_bad_arguments_exit_2_with_the_field_named(tmp_path, capsys, argv, needle):
+    rc = md.main(["--demos", str(DEMOS), "--out", str(tmp_path / "out"), *argv])
+    assert rc == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # refused before anything was written
