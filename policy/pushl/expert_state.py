@@ -12,7 +12,10 @@ velocity**; deterministic tie-breaks):
 * **phase**: 1 until the first block is within the placing tolerance; 3 while the second
   block lies in a corridor from its staging pose to its slot that widens towards the
   slot (or the goal coverage exceeds ``insert_coverage``), where the first block may be
-  off by ``insert_slack`` times the tolerance; else 2;
+  off by ``insert_slack`` times the tolerance; else 2 (with ``place_slack`` > 1: 2 while
+  the first block is within ``place_slack`` times the tolerance, unless the pusher touches
+  it, so a placing push goes on while it improves and the block is not left just inside
+  the threshold; default 1, the shipped rule);
 * **continuation**: when the pusher touches a block, pushes from the current contact
   start at once, from the point the pusher is already tracking (its position plus the PD
   lag of its velocity), and the candidate that continues the current motion gets a
