@@ -240,7 +240,9 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=at.positive_int(), default=None, help="number of episodes (default 1, or all init states)")
     p.add_argument("--seed", type=at.seed, default=None, help="first Push-L reset seed (default 100000)")
     p.add_argument("--init-states", default=None, help="JSON list of [u0,v0,th0,u1,v1,th1,agent_u,agent_v]")
-    p.add_argument("--policy", default=None, help="checkpoint .pt or 'expert' (default: fixtures/policy/ours.pt)")
+    p.add_argument("--policy", default=None,
+                   help="checkpoint .pt, 'expert' or another expert spec (expert-legacy, expert-smoothed, "
+                        "expert:FIELD=VALUE,...; default: fixtures/policy/ours.pt)")
     p.add_argument("--max-steps", type=at.positive_int(), default=500)
     p.add_argument("--physics", choices=["pushl", "mujoco"], default="pushl",
                    help="block physics of the synthetic table: the training simulation (default) or MuJoCo contacts")
