@@ -146,16 +146,10 @@ def placement_margin(expert: Any, poses: np.ndarray) -> float:
     tolerance that keeps phase 2 (``place_slack`` x the placing tolerance; negative:
     outside): the smaller of the position margin and the angle margin times
     :data:`policy.pushl.expert_smoothed.ANGLE_ARM` (the units a nudge of that size moves)."""
-    from policy.pushl.expert import cog_world, target_poses, wrap
     from policy.pushl.expert_smoothed import ANGLE_ARM
-    from transforms.blocks import BLOCK_NAMES
 
     cfg = expert.cfg
-    swapped, f = expert.choose_plan(poses)
-    T = target_poses(swapped)
-    name = BLOCK_NAMES[f]
-    ef = float(np.linalg.norm(cog_world(name, poses[f]) - cog_world(name, T[f])))
-    af = abs(wrap(poses[f, 2] - T[f, 2]))
+    ef, af = expert.first_block_error(poses, expert.choose_plan(poses))
     slack = max(1.0, float(getattr(cfg, "place_slack", 1.0)))
     return min(slack * cfg.place_pos_tol - ef, (slack * cfg.place_ang_tol - af) * ANGLE_ARM)
 

@@ -141,15 +141,19 @@ class StateExpert(ExpertPolicy):
         st[1] -= d * math.cos(th)
         return st
 
-    def _first_placed(self, poses: NDArray[np.float64], plan: tuple[bool, int], slack: float) -> bool:
-        """Is the first block within ``slack`` times the placing tolerance of its goal?"""
-        cfg = self.cfg
+    def first_block_error(self, poses: NDArray[np.float64], plan: tuple[bool, int]) -> tuple[float, float]:
+        """(centre-of-gravity distance (sim units), absolute angle error (rad)) of the first
+        block of ``plan`` from its goal pose."""
         swapped, f = plan
         T = target_poses(swapped)
         nf = BLOCK_NAMES[f]
         ef = float(np.linalg.norm(cog_world(nf, poses[f]) - cog_world(nf, T[f])))
-        af = abs(wrap(poses[f, 2] - T[f, 2]))
-        return ef < slack * cfg.place_pos_tol and af < slack * cfg.place_ang_tol
+        return ef, abs(wrap(poses[f, 2] - T[f, 2]))
+
+    def _first_placed(self, poses: NDArray[np.float64], plan: tuple[bool, int], slack: float) -> bool:
+        """Is the first block within ``slack`` times the placing tolerance of its goal?"""
+        ef, af = self.first_block_error(poses, plan)
+        return ef < slack * self.cfg.place_pos_tol and af < slack * self.cfg.place_ang_tol
 
     def phase_from(self, poses: NDArray[np.float64], plan: tuple[bool, int], touching_first: bool = False) -> int:
         """The phase (1, 2 or 3) of ``poses`` under ``plan`` (see the module doc).
