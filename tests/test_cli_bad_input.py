@@ -482,12 +482,13 @@ def test_interrupted_estimate_writes_nothing(tmp_path):
     # a small synthetic recording, outside the working folder
     src = tmp_path / "in"
     src.mkdir()
-    assert main(["synth", "record", "--out", str(src / "rec.h5"), "--frames", "6", "--no-robot"]) == 0
+    assert main(["synth", "record", "--out", str(src / "rec.h5"), "--frames", "12", "--no-robot"]) == 0
     work = tmp_path / "work"
     work.mkdir()
-    # at the start, and once two frames are done (a progress line, not a fixed delay: on a loaded
-    # machine a 0.6 s delay once landed after the whole estimate had finished)
-    for k, marker in enumerate(("estimate", "2/6")):
+    # at the start, and once the first frame is done (its per-frame postfix "N ms L0:ok ...",
+    # printed at every frame; not a fixed delay: on a loaded machine a 0.6 s delay once landed
+    # after the whole estimate had finished; not a count "2/6" either: tqdm may skip counts)
+    for k, marker in enumerate(("estimate", " ms L0:")):
         rc, err = _interrupt(["estimate", str(src / "rec.h5"), "--rig", str(rec), "--out", "p.h5", "--rrd", "p.rrd"],
                              work, marker, 0.0)
         _check_interrupted(rc, err)
