@@ -96,3 +96,11 @@ def test_placement_margin_is_the_distance_inside_the_phase_two_tolerance():
     assert np.isclose(es.placement_margin(slack, poses), min(2 * tol - 2.0, 2 * 0.04 * 50.0))
     rows = [{"phase": 2, "margin": 0.5}, {"phase": 3, "margin": 3.0}, {"phase": 1, "margin": -9.0}]
     assert es.placement_summary(rows) == {"states_phase_2_3": 2, "margin_median": 1.75, "within_1_unit": 0.5}
+
+
+def test_the_legacy_planner_and_bad_specs_are_refused_before_any_work(capsys):
+    assert es.main(["--expert", "expert-legacy", "--demos", str(DEMOS), "--states", "1"]) == 2
+    assert "the legacy planner does not plan from the state alone" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        es.main(["--expert", "expert:place_slack=nan", "--demos", str(DEMOS)])
+    assert info.value.code == 2 and "place_slack='nan': expected a finite number" in capsys.readouterr().err
