@@ -8,7 +8,7 @@ at about half of the demonstrations' plan-start states
 states cannot imitate a teacher that fragmented.
 
 :class:`SmoothedExpert` plans from the state and from ``samples`` copies of it moved by
-fixed offsets (drawn once from ``seed``: the same offsets at every state, so nearby states
+fixed offsets (drawn once from ``smooth_seed``: the same offsets at every state, so nearby states
 see shifted copies of the same neighbourhood and the result stays a function of the state),
 then executes the **medoid** plan: the one whose first ``horizon`` targets are closest, in
 summed distance, to the others' (ties: the unmoved state's plan, then the lower offset
