@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -95,8 +96,6 @@ class MLPPolicy:
         self.prev = np.asarray(observations[-1], dtype=np.float64) if len(observations) else None
 
     def act(self, obs, env=None):
-        import torch
-
         o = np.asarray(obs, dtype=np.float64)
         prev = o if self.prev is None else self.prev
         self.prev = o
@@ -109,34 +108,85 @@ class MLPPolicy:
         return self.queue.pop(0)
 
 
+def pusher_relative(X: np.ndarray) -> np.ndarray:
+    """Every keypoint minus the pusher, per axis, of both observations in windows (N, 60)
+    (sim units): (N, 56), the previous observation's 28 then the current one's."""
+    out = []
+    for o in (X[:, :30], X[:, 30:]):
+        out.append((o[:, :28].reshape(-1, 14, 2) - o[:, None, 28:30]).reshape(-1, 28))
+    return np.concatenate(out, axis=1)
+
+
 class NearestNeighbour:
     """The targets of the nearest training input (Euclidean, normalised inputs): a lookup
-    table of the demonstrations, the simplest learner that fits them exactly."""
+    table of the demonstrations, the simplest learner that fits them exactly.
 
-    def __init__(self, xt, yt) -> None:
+    With ``relative_weight`` > 0 the metric also holds :func:`pusher_relative` (each entry
+    normalised by its training spread, times ``relative_weight``), so that where the pusher
+    is against the blocks counts as much as where the blocks are; ``stats`` (the inputs'
+    mean and spread, sim units) turn the normalised inputs back for it. Session 15, seeds
+    5000-5049: weight 0 scores 0.198, weight 2 0.49."""
+
+    def __init__(self, xt, yt, relative_weight: float = 0.0, stats=None) -> None:
         from scipy.spatial import cKDTree
 
-        self.tree, self.y = cKDTree(xt.numpy()), yt
+        if relative_weight > 0 and stats is None:
+            raise ValueError("NearestNeighbour: relative_weight needs the inputs' stats (mean, spread)")
+        self.w, self.y = float(relative_weight), yt
+        self.mx, self.sx = (None, None) if stats is None else (np.asarray(stats[0]), np.asarray(stats[1]))
+        x = xt.numpy()
+        if self.w > 0:
+            rel = pusher_relative(x * self.sx + self.mx)
+            self.mr, self.sr = rel.mean(0), rel.std(0) + 1e-6
+        self.tree = cKDTree(self._features(x))
+
+    def _features(self, x: np.ndarray) -> np.ndarray:
+        if self.w <= 0:
+            return x
+        rel = pusher_relative(x * self.sx + self.mx)
+        return np.concatenate([x, self.w * (rel - self.mr) / self.sr], axis=1)
 
     def __call__(self, x):
-        return self.y[self.tree.query(x.numpy(), k=1)[1]]
+        return self.y[self.tree.query(self._features(x.numpy()), k=1)[1]]
 
     def eval(self):
         return self
 
 
-def make_net():
-    """The 3 x 512 SiLU MLP: (s_{t-1}, s_t) (60 numbers) -> the next K targets (2 K numbers)."""
-    import torch
+class RelativeInputs(torch.nn.Module):
+    """The input layer of :func:`make_net` with ``relative``: the normalised window (B, 60)
+    and :func:`pusher_relative` of it, normalised by its spread over the normalised training
+    inputs ``xt`` (B, 116 out); ``stats`` = the inputs' (mean, spread), sim units. A
+    module-level class, so the closed loop's worker processes can unpickle it."""
 
-    return torch.nn.Sequential(torch.nn.Linear(60, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(),
-                               torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
+    def __init__(self, stats, xt) -> None:
+        super().__init__()
+        mx, sx = (torch.as_tensor(np.asarray(v), dtype=torch.float32) for v in stats[:2])
+        rel = pusher_relative((xt * sx + mx).numpy())
+        for name, v in (("mx", mx), ("sx", sx), ("mr", rel.mean(0)), ("sr", rel.std(0) + 1e-6)):
+            self.register_buffer(name, torch.as_tensor(v, dtype=torch.float32))
+
+    def forward(self, x):
+        raw = x * self.sx + self.mx
+        rel = torch.cat([(raw[:, o : o + 28].reshape(-1, 14, 2) - raw[:, None, o + 28 : o + 30]).reshape(-1, 28)
+                         for o in (0, 30)], dim=1)
+        return torch.cat([x, (rel - self.mr) / self.sr], dim=1)
+
+
+def make_net(relative: tuple | None = None):
+    """The 3 x 512 SiLU MLP: (s_{t-1}, s_t) (60 numbers) -> the next K targets (2 K numbers).
+    ``relative`` = (stats, normalised training inputs) puts :class:`RelativeInputs` first
+    (116 inputs: the keypoints relative to the pusher as well)."""
+
+    first = [] if relative is None else [RelativeInputs(*relative)]
+    d = 60 if relative is None else 116
+    return torch.nn.Sequential(*first, torch.nn.Linear(d, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512),
+                               torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
 
 
 def fit(net, xt, yt, minutes: float, xe=None, ye=None, extra_fraction: float = 0.0, desc: str = "mlp train") -> int:
     """Adam (lr 1e-3, batch 256) on the normalised MSE for ``minutes``; with labels (xe, ye)
     a fraction ``extra_fraction`` of each batch is drawn from them. Returns the steps."""
-    import torch
     from tqdm import tqdm
 
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
@@ -164,16 +214,15 @@ def fit(net, xt, yt, minutes: float, xe=None, ye=None, extra_fraction: float = 0
     return steps
 
 
-def train_mlp(xt, yt, minutes: float):
+def train_mlp(xt, yt, minutes: float, relative: tuple | None = None):
     """(net, steps): :func:`make_net` trained by :func:`fit` on the demonstrations alone."""
-    net = make_net()
+    net = make_net(relative)
     steps = fit(net, xt, yt, minutes)
     return net, steps
 
 
 def _episode(args):
     seed, state = args
-    import torch
 
     from policy.pushl.evaluate import run_episode
 
@@ -184,7 +233,6 @@ def _episode(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    import torch
     from tqdm import tqdm
 
     from policy.pushl.evaluate import parse_seed_range
@@ -194,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--heldout", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5")
     ap.add_argument("--model", choices=["mlp", "nn"], default="mlp",
                     help="mlp (trained for --minutes) or nn: the nearest training input's targets (no training)")
+    ap.add_argument("--relative-weight", type=float, default=0.0,
+                    help="nn: weight of the keypoints relative to the pusher in the metric (default 0: the "
+                         "normalised inputs alone; 2 is session 15's best); mlp: > 0 adds them as inputs")
     ap.add_argument("--minutes", type=float, default=5.0)
     ap.add_argument("--seeds", default="5000-5019")
     ap.add_argument("--workers", type=int, default=2)
@@ -210,6 +261,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not (np.isfinite(args.minutes) and args.minutes > 0) or args.workers < 1:
         print("mlp_baseline: error: --minutes must be > 0 and --workers >= 1", file=sys.stderr)
+        return 2
+    if not (np.isfinite(args.relative_weight) and args.relative_weight >= 0):
+        print(f"mlp_baseline: error: --relative-weight = {args.relative_weight}: expected a number >= 0",
+              file=sys.stderr)
         return 2
     if not 0.0 <= args.takeover_fraction < 1.0 or args.takeover_limit < 1:
         print("mlp_baseline: error: --takeover-fraction must lie in [0, 1) and --takeover-limit be >= 1",
@@ -240,9 +295,9 @@ def main(argv: list[str] | None = None) -> int:
     yt = torch.as_tensor((Y - my) / sy, dtype=torch.float32)
     steps = 0
     if args.model == "nn":
-        net = NearestNeighbour(xt, yt)
+        net = NearestNeighbour(xt, yt, args.relative_weight, (mx, sx))
     else:
-        net, steps = train_mlp(xt, yt, args.minutes)
+        net, steps = train_mlp(xt, yt, args.minutes, ((mx, sx), xt) if args.relative_weight > 0 else None)
 
     def first_err(Xa, Ya):
         with torch.no_grad():
@@ -275,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         "targets": args.targets,
         "train_windows": len(X),
         "model": args.model,
+        "relative_weight": args.relative_weight,
         "train_minutes": args.minutes if args.model == "mlp" else 0.0,
         "train_steps": steps,
         "first_target_error_train": first_err(X, Y),

@@ -1,7 +1,7 @@
 """Diagnostic: does on-policy expert data (DAgger) make a plain MLP solve Push-L closed loop?
 
     python benchmarks/mlp_dagger.py --demos runs/demos_ps/ps_200.hdf5 --out runs/mlp_dagger
-        [--rounds 3] [--minutes 10] [--round-minutes 6] [--collect-seeds 6000-6039]
+        [--model mlp|nn] [--relative-weight 0] [--rounds 3] [--minutes 10] [--round-minutes 6] [--collect-seeds 6000-6039]
         [--collect-steps 300] [--extra-fraction 0.5] [--seeds 5000-5049] [--json]
 
 The learner is ``benchmarks/mlp_baseline.py``'s MLP (3 x 512, (s_{t-1}, s_t) -> the next 4
@@ -19,7 +19,14 @@ Each round then
    the normaliser stays the demonstrations');
 3. runs it closed loop on the validation seeds ``--seeds`` (500 steps, T_a = 4).
 
-Round 0's closed loop is the behaviour-cloning baseline of the same network. One torch
+Round 0's closed loop is the behaviour-cloning baseline of the same network.
+
+With ``--model nn`` the learner is ``mlp_baseline.py``'s nearest-neighbour lookup instead:
+nothing is trained; each round's lookup table is the demonstrations plus every label so far
+(``--minutes``, ``--round-minutes`` and ``--extra-fraction`` do not apply). A lookup
+reproduces each label exactly where it was taken, so this asks whether on-policy labels
+suffice when the learner's fit is not in the way: does the closed loop climb as the labels
+grow? One torch
 thread, one process: it is meant to run beside a training run on the other core.
 
 Everything a round produces is saved under ``--out`` (``round_<k>.pt``: the network,
@@ -43,7 +50,19 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.append(str(ROOT / "benchmarks"))  # after the project: benchmarks/perception.py and policy.py must not shadow packages
 
-from mlp_baseline import K, MLPPolicy, fit, make_net, windows  # noqa: E402
+from mlp_baseline import K, MLPPolicy, NearestNeighbour, fit, make_net, windows  # noqa: E402
+
+
+def lookup(xt, yt, XE, YE, stats, relative_weight: float = 0.0):
+    """The nearest-neighbour learner over the demonstrations' normalised windows (xt, yt)
+    and the labels so far (XE, YE, sim units; normalised here with the demonstrations' stats);
+    ``relative_weight`` as in :class:`mlp_baseline.NearestNeighbour`."""
+    import torch
+
+    mx, sx, my, sy = stats
+    xe = torch.as_tensor((XE - mx) / sx, dtype=torch.float32)
+    ye = torch.as_tensor((YE - my) / sy, dtype=torch.float32)
+    return NearestNeighbour(torch.cat([xt, xe]), torch.cat([yt, ye]), relative_weight, (mx, sx))
 
 
 def closed_loop(net, stats, seeds) -> dict:
@@ -103,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_200.hdf5")
     ap.add_argument("--out", type=Path, required=True, help="folder for the rounds (a rerun continues)")
+    ap.add_argument("--model", choices=["mlp", "nn"], default="mlp",
+                    help="the learner: the MLP (trained) or the nearest-neighbour lookup (nothing trained)")
+    ap.add_argument("--relative-weight", type=float, default=0.0,
+                    help="nn: weight of the keypoints relative to the pusher in the metric (default 0)")
     ap.add_argument("--rounds", type=int, default=3, help="DAgger rounds after the behaviour-cloning round 0 (3)")
     ap.add_argument("--minutes", type=float, default=10.0, help="round 0's training minutes (10)")
     ap.add_argument("--round-minutes", type=float, default=6.0, help="fine-tuning minutes per round (6)")
@@ -118,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
         ("--round-minutes", args.round_minutes, np.isfinite(args.round_minutes) and args.round_minutes > 0, "> 0"),
         ("--collect-steps", args.collect_steps, args.collect_steps >= 4, "an integer >= 4"),
         ("--extra-fraction", args.extra_fraction, 0.0 <= args.extra_fraction < 1.0, "a number in [0, 1)"),
+        ("--relative-weight", args.relative_weight, np.isfinite(args.relative_weight) and args.relative_weight >= 0,
+         "a number >= 0"),
+        ("--relative-weight", args.relative_weight, args.relative_weight == 0 or args.model == "nn",
+         "0 with --model mlp (the metric weight of the lookup, --model nn)"),
     ) if not ok]
     if bad:
         print(f"mlp_dagger: error: {bad[0]}", file=sys.stderr)
@@ -145,39 +172,63 @@ def main(argv: list[str] | None = None) -> int:
     yt = torch.as_tensor((Y - my) / sy, dtype=torch.float32)
     rows_path = args.out / "rounds.jsonl"
     rows = [json.loads(line) for line in rows_path.read_text().splitlines()] if rows_path.is_file() else []
+    nn = args.model == "nn"
+    if rows and (rows[0].get("model", "mlp"), rows[0].get("relative_weight")) != (args.model, args.relative_weight if nn else None):
+        print(f"mlp_dagger: error: {rows_path} holds rounds of --model {rows[0].get('model', 'mlp')} "
+              f"(relative weight {rows[0].get('relative_weight')}), not of these flags: use another --out",
+              file=sys.stderr)
+        return 2
     net, XE, YE = make_net(), np.zeros((0, 60)), np.zeros((0, 2 * K))
     if rows:  # continue after the last finished round
         saved = torch.load(args.out / f"round_{rows[-1]['round']}.pt", weights_only=False)
-        net.load_state_dict(saved["net"])
-        net.eval()
         XE, YE = saved["labels_x"], saved["labels_y"]
+        if nn:
+            net = lookup(xt, yt, XE, YE, stats, args.relative_weight)
+        else:
+            net.load_state_dict(saved["net"])
+            net.eval()
         print(f"mlp_dagger: continuing after round {rows[-1]['round']} ({len(XE)} labels)", file=sys.stderr)
     for k in range(len(rows), args.rounds + 1):
-        row: dict = {"round": k, "demos": str(args.demos), "demo_windows": len(X)}
-        if k == 0:
-            row["train_steps"] = fit(net, xt, yt, args.minutes, desc="round 0 train")
-            row["train_minutes"] = args.minutes
-        else:
+        row: dict = {"round": k, "model": args.model, "relative_weight": args.relative_weight if nn else None,
+                     "demos": str(args.demos), "demo_windows": len(X)}
+        if k > 0:
             cs = seed_block(args.collect_seeds, k)
             xk, yk, counts = collect(net, stats, cs, args.collect_steps)
             XE, YE = np.concatenate([XE, xk]), np.concatenate([YE, yk])
             row.update({"collect_seeds": f"{cs[0]}-{cs[-1]}", **counts, "labels_total": len(XE)})
+        if nn:
+            net = lookup(xt, yt, XE, YE, stats, args.relative_weight)
+        elif k == 0:
+            row["train_steps"] = fit(net, xt, yt, args.minutes, desc="round 0 train")
+            row["train_minutes"] = args.minutes
+        else:
             xe = torch.as_tensor((XE - mx) / sx, dtype=torch.float32)
             ye = torch.as_tensor((YE - my) / sy, dtype=torch.float32)
             row["train_steps"] = fit(net, xt, yt, args.round_minutes, xe, ye, args.extra_fraction,
                                      desc=f"round {k} fine-tune")
             row["train_minutes"] = args.round_minutes
         row.update({"seeds": args.seeds, **closed_loop(net, stats, seeds)})
-        tmp = args.out / f".round_{k}.pt.tmp"
-        torch.save({"net": net.state_dict(), "stats": stats, "labels_x": XE, "labels_y": YE}, tmp)
-        os.replace(tmp, args.out / f"round_{k}.pt")
+        save_round(args.out, k, None if nn else net, stats, XE, YE)
         rows.append(row)
-        with rows_path.open("a") as f:
-            f.write(json.dumps(row) + "\n")
-        print(json.dumps(row) if args.json else
-              f"round {k}: {row['successes']}/{len(seeds)} solved, score {row['mean_score']:.3f}, "
-              f"{row['episodes_block_left_arena']} left the arena; labels so far {len(XE)}", flush=True)
+        report(rows_path, row, len(seeds), len(XE), args.json)
     return 0
+
+
+def save_round(out: Path, k: int, net, stats, XE, YE) -> None:
+    """``round_<k>.pt`` (the network unless a lookup, the normaliser, the labels so far), atomically."""
+    import torch
+
+    tmp = out / f".round_{k}.pt.tmp"
+    torch.save({"net": None if net is None else net.state_dict(), "stats": stats, "labels_x": XE, "labels_y": YE}, tmp)
+    os.replace(tmp, out / f"round_{k}.pt")
+
+
+def report(rows_path: Path, row: dict, n_seeds: int, n_labels: int, as_json: bool) -> None:
+    with rows_path.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps(row) if as_json else
+          f"round {row['round']}: {row['successes']}/{n_seeds} solved, score {row['mean_score']:.3f}, "
+          f"{row['episodes_block_left_arena']} left the arena; labels so far {n_labels}", flush=True)
 
 
 if __name__ == "__main__":

@@ -57,6 +57,44 @@ def test_a_nearest_neighbour_on_its_own_demonstration_finishes_it_from_a_takeove
     assert row["first_targets_error"] < 1e-3
 
 
+def test_the_relative_metric_picks_the_window_whose_pusher_sits_alike_against_the_blocks():
+    # two training windows: A has the blocks where the query has them but the pusher 40 units
+    # off; B has blocks and pusher all shifted by 30 units, so the pusher sits against the
+    # blocks exactly as in the query. The plain metric picks A, the relative one B.
+    base = np.zeros(30)
+    base[:28] = np.arange(28.0)
+    a, b = base.copy(), base + 30.0
+    a[28:30] += 40.0
+    far = base + 200.0  # a third window that widens the spreads
+    X = np.stack([np.r_[w, w] for w in (a, b, far)])
+    Y = np.array([[1.0] * 8, [2.0] * 8, [3.0] * 8])
+    mx, sx = X.mean(0), X.std(0) + 1e-6
+    xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
+    q = torch.as_tensor(((np.r_[base, base] - mx) / sx)[None], dtype=torch.float32)
+    assert float(mb.NearestNeighbour(xt, torch.as_tensor(Y))(q)[0, 0]) == 1.0
+    assert float(mb.NearestNeighbour(xt, torch.as_tensor(Y), 4.0, (mx, sx))(q)[0, 0]) == 2.0
+    rel = mb.pusher_relative(X[:1])
+    assert rel.shape == (1, 56) and rel[0, 0] == 0.0 - 40.0 and rel[0, 27] == 27.0 - 40.0
+    try:
+        mb.NearestNeighbour(xt, torch.as_tensor(Y), 2.0)
+    except ValueError as e:
+        assert "needs the inputs' stats" in str(e)
+    else:
+        raise AssertionError("a relative metric without stats was accepted")
+
+
+def test_the_mlp_with_relative_inputs_reads_each_keypoint_against_the_pusher():
+    X = np.random.default_rng(0).normal(size=(40, 60)) * 100.0
+    mx, sx = X.mean(0), X.std(0) + 1e-6
+    xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
+    net = mb.make_net(((mx, sx), xt))
+    feats = net[0](xt).numpy()
+    rel = mb.pusher_relative(X)
+    assert feats.shape == (40, 116) and np.allclose(feats[:, :60], xt.numpy())
+    assert np.allclose(feats[:, 60:], (rel - rel.mean(0)) / (rel.std(0) + 1e-6), atol=1e-4)
+    assert tuple(net(xt).shape) == (40, 2 * mb.K) and tuple(mb.make_net()(xt).shape) == (40, 2 * mb.K)
+
+
 def test_bad_takeover_arguments_are_one_line(tmp_path, capsys):
     import pytest
 
@@ -64,6 +102,9 @@ def test_bad_takeover_arguments_are_one_line(tmp_path, capsys):
     assert "--takeover-fraction must lie in [0, 1)" in capsys.readouterr().err
     assert mb.main(["--takeover-limit", "0"]) == 2
     assert "--takeover-limit be >= 1" in capsys.readouterr().err
+    for bad in ("-0.5", "nan"):
+        assert mb.main(["--relative-weight", bad]) == 2
+        assert f"--relative-weight = {float(bad)}: expected a number >= 0" in capsys.readouterr().err
     assert mb.main(["--takeover-demos", str(tmp_path / "none.hdf5")]) == 2
     assert "none.hdf5: no such file" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:

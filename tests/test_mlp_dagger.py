@@ -25,6 +25,9 @@ def test_round_k_shifts_the_seed_range_by_its_size():
     (["--minutes", "nan"], "--minutes = nan: expected > 0"),
     (["--extra-fraction", "1"], "--extra-fraction = 1.0: expected a number in [0, 1)"),
     (["--collect-steps", "3"], "--collect-steps = 3: expected an integer >= 4"),
+    (["--relative-weight", "-1"], "--relative-weight = -1.0: expected a number >= 0"),
+    (["--relative-weight", "inf"], "--relative-weight = inf: expected a number >= 0"),
+    (["--relative-weight", "2"], "--relative-weight = 2.0: expected 0 with --model mlp"),
     (["--demos", "no/such.hdf5"], "demonstrations no/such.hdf5: no such file"),
     (["--collect-seeds", "99980-99999", "--rounds", "2"], "100000"),  # round 2 would reach the test seeds
 ])
@@ -33,3 +36,16 @@ def test_bad_arguments_exit_2_with_the_field_named(tmp_path, capsys, argv, needl
     assert rc == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+def test_a_rerun_with_another_learner_is_refused_before_any_work(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "rounds.jsonl").write_text(json.dumps({"round": 0, "model": "nn", "relative_weight": 2.0}) + "\n")
+    assert md.main(["--demos", str(DEMOS), "--out", str(out), "--model", "nn", "--relative-weight", "1"]) == 2
+    assert "holds rounds of --model nn (relative weight 2.0)" in capsys.readouterr().err
+    assert md.main(["--demos", str(DEMOS), "--out", str(out)]) == 2  # the MLP
+    assert "use another --out" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["rounds.jsonl"]

@@ -100,6 +100,21 @@ def test_cond_encoder_encodes_the_observation_of_a_new_run_only(tmp_path, capsys
     assert "unet.cond_encoder_dims cannot change" in capsys.readouterr().err
 
 
+def test_pusher_relative_cond_is_recorded_and_fixed_for_the_run(tmp_path, capsys):
+    _, out, args, ck = _toy_run(tmp_path, "--pusher-relative-cond")
+    assert ck["policy_config"]["pusher_relative_cond"] is True
+    # the FiLM maps read T_s * (30 + 28) = 116 condition entries beside the 64 of the step embedding
+    film = [v for k, v in ck["model"].items() if k.endswith("film.1.weight")]
+    assert len(film) == 8 and all(w.shape[1] == 64 + 116 for w in film)  # 4 down, 2 mid, 2 up
+    assert _plan_calls(out, capsys) == 2
+    (tmp_path / "plain").mkdir()
+    _, _, args0, ck0 = _toy_run(tmp_path / "plain")
+    assert ck0["policy_config"]["pusher_relative_cond"] is False
+    capsys.readouterr()
+    assert main(args0 + ["--pusher-relative-cond", "--resume"]) == 2
+    assert "pusher_relative_cond cannot change" in capsys.readouterr().err
+
+
 def test_relative_states_and_prediction_type_are_recorded_and_fixed_for_the_run(tmp_path, capsys):
     import torch
 

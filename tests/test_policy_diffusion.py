@@ -259,3 +259,27 @@ def test_relative_states_round_trip_and_span_the_clip_range():
     assert gain.shape == (16, 30) and bool((gain[cfg.T_s] > gain[-1]).all())
     # the observed part is what the sampler inpaints: the same map applied to the observation alone
     assert torch.allclose(m.to_diffused(walk[:, : cfg.T_s]), x[:, : cfg.T_s])
+
+
+def test_pusher_relative_cond_adds_each_keypoint_minus_the_pusher():
+    cfg = PolicyConfig(variant="ours", pusher_relative_cond=True, unet=UNetConfig(down_dims=(8, 16)))
+    assert cfg.cond_dim == 2 * (30 + 28) and PolicyConfig().cond_dim == 60
+    m = DiffusionPolicyModel(cfg)
+    obs = torch.randn(3, cfg.T_s, 30, generator=torch.Generator().manual_seed(1))
+    g = m._cond(obs).view(3, cfg.T_s, 58)
+    assert torch.equal(g[..., :30], obs)  # the states themselves come first
+    rel = (obs[..., :28].reshape(3, cfg.T_s, 14, 2) - obs[..., None, 28:30]).reshape(3, cfg.T_s, 28)
+    assert torch.allclose(g[..., 30:], rel)
+    # the pusher anywhere in the state: the pairs before and after it keep their axes
+    mid = PolicyConfig(variant="dp", pusher_relative_cond=True, pusher_index=2, state_dim=6, action_dim=2,
+                       unet=UNetConfig(down_dims=(8, 16)))
+    o = torch.tensor([[[1.0, 2.0, 10.0, 20.0, 5.0, 7.0]] * mid.T_s])
+    assert DiffusionPolicyModel(mid)._cond(o).view(mid.T_s, 10)[0, 6:].tolist() == [-9.0, -18.0, -5.0, -13.0]
+    # the network sees the condition: planning with it runs and the U-Net's FiLM input is 116 wide
+    states, actions = torch.randn(4, 16, 30), torch.randn(4, 16, 2)
+    terms = m.compute_losses(states, actions, torch.tensor([1, 5, 9, 50]), torch.randn(4, 16, 30))
+    assert terms["mse"].shape == (4,) and m.unet.global_cond_dim == 116
+    with pytest.raises(ConfigError, match="pusher_relative_cond needs obs_global_cond"):
+        PolicyConfig(pusher_relative_cond=True, obs_global_cond=False).validate()
+    with pytest.raises(ConfigError, match="must be even"):
+        PolicyConfig(pusher_relative_cond=True, pusher_index=27).validate()

@@ -249,6 +249,14 @@ class PolicyConfig:
             resolved ~10x finer, so the same noise level and the same network error are
             finer on the table; the observation stays absolute in the FiLM condition. The
             plan is turned back into absolute states before the read-out.
+        pusher_relative_cond: also feed the FiLM condition every observed keypoint entry
+            minus the pusher's entry of the same axis (normalised units, per observed step):
+            where each keypoint is from the pusher, which a nearest-neighbour lookup of the
+            demonstrations shows matters (session 15: 0.198 -> 0.49 closed loop with this
+            metric). FiLM applies the activation to each condition entry before its linear
+            map, so the plain condition offers the U-Net such differences only through its
+            layers. Needs ``obs_global_cond``; the layout is keypoint (u, v) pairs with the
+            pusher's pair at ``pusher_index``.
     """
 
     variant: str = "ours"
@@ -262,6 +270,7 @@ class PolicyConfig:
     beta: float = 0.5
     pusher_loss_weight: float = 1.0
     relative_states: bool = False
+    pusher_relative_cond: bool = False
     unet: UNetConfig = field(default_factory=UNetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     inverse: InverseDynamicsConfig = field(default_factory=InverseDynamicsConfig)
@@ -295,9 +304,23 @@ class PolicyConfig:
             raise ConfigError(f"unet.cond_encoder_dims = {enc!r}: expected widths that are integers >= 1")
         if enc and not self.obs_global_cond:
             raise ConfigError("unet.cond_encoder_dims needs obs_global_cond = True (it encodes that condition)")
+        if self.pusher_relative_cond and not self.obs_global_cond:
+            raise ConfigError("pusher_relative_cond needs obs_global_cond = True (it extends that condition)")
+        if self.pusher_relative_cond and (self.state_dim % 2 or self.pusher_index % 2
+                                          or not 0 <= self.pusher_index <= self.state_dim - 2):
+            raise ConfigError(f"pusher_relative_cond needs (u, v) pairs: state_dim = {self.state_dim} and "
+                              f"pusher_index = {self.pusher_index} must be even, the pusher's pair inside the state")
         if self.inverse.T_h > self.T_s:
             raise ConfigError(f"T_h = {self.inverse.T_h} must not exceed T_s = {self.T_s}")
         self.diffusion.validate()
+
+    @property
+    def cond_dim(self) -> int:
+        """Length of the U-Net's global condition (0 without ``obs_global_cond``)."""
+        if not self.obs_global_cond:
+            return 0
+        per_step = self.state_dim + (self.state_dim - 2 if self.pusher_relative_cond else 0)
+        return self.T_s * per_step
 
     @property
     def uses_states(self) -> bool:

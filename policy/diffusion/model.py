@@ -34,8 +34,7 @@ class DiffusionPolicyModel(nn.Module):
         self.cfg = cfg
         self.diffusion = GaussianDiffusion(cfg.diffusion)
         x_dim = cfg.state_dim if cfg.uses_states else cfg.action_dim
-        g_dim = cfg.T_s * cfg.state_dim if cfg.obs_global_cond else 0
-        self.unet = ConditionalUNet1D(x_dim, x_dim * self.diffusion.output_multiplier, g_dim, cfg.unet)
+        self.unet = ConditionalUNet1D(x_dim, x_dim * self.diffusion.output_multiplier, cfg.cond_dim, cfg.unet)
         self.inverse = (
             InverseDynamicsMLP(cfg.state_dim, cfg.action_dim, cfg.inverse) if cfg.variant == "ours" else None
         )
@@ -88,7 +87,17 @@ class DiffusionPolicyModel(nn.Module):
 
     # ---- helpers ---------------------------------------------------------------------
     def _cond(self, obs: torch.Tensor) -> torch.Tensor | None:
-        return obs.flatten(1) if self.cfg.obs_global_cond else None
+        """The FiLM condition from the normalised observation (B, T_s, S): the flattened
+        states, and with ``pusher_relative_cond`` each step's other entries minus the
+        pusher's entry of the same axis (B, T_s * (2 S - 2) in all; ``cfg.cond_dim``)."""
+        if not self.cfg.obs_global_cond:
+            return None
+        if not self.cfg.pusher_relative_cond:
+            return obs.flatten(1)
+        p = self.cfg.pusher_index
+        others = torch.cat([obs[..., :p], obs[..., p + 2 :]], dim=-1)  # (B, T_s, S - 2), (u, v) pairs
+        rel = others - obs[..., p : p + 2].repeat(1, 1, others.shape[-1] // 2)
+        return torch.cat([obs, rel], dim=-1).flatten(1)
 
     def _known_mask(self, batch: int) -> torch.Tensor | None:
         if not self.cfg.uses_states:

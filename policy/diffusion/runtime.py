@@ -130,7 +130,7 @@ class DiffusionPolicy:
             cfg = self.cfg
             ex = [torch.zeros(1, cfg.T_p, cfg.state_dim if cfg.uses_states else cfg.action_dim), torch.zeros(1, dtype=torch.long)]
             if cfg.obs_global_cond:
-                ex.append(torch.zeros(1, cfg.T_s * cfg.state_dim))
+                ex.append(torch.zeros(1, cfg.cond_dim))
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # TorchScript deprecation / tracer notes
                 self._net = torch.jit.freeze(torch.jit.trace(self.model.unet.eval(), tuple(ex)))
