@@ -108,13 +108,12 @@ class MLPPolicy:
         return self.queue.pop(0)
 
 
-def pusher_relative(X: np.ndarray) -> np.ndarray:
+def pusher_relative(X):
     """Every keypoint minus the pusher, per axis, of both observations in windows (N, 60)
-    (sim units): (N, 56), the previous observation's 28 then the current one's."""
-    out = []
-    for o in (X[:, :30], X[:, 30:]):
-        out.append((o[:, :28].reshape(-1, 14, 2) - o[:, None, 28:30]).reshape(-1, 28))
-    return np.concatenate(out, axis=1)
+    (sim units; a numpy array or a torch tensor): (N, 56), the previous observation's 28
+    then the current one's."""
+    parts = [(X[:, o : o + 28].reshape(-1, 14, 2) - X[:, None, o + 28 : o + 30]).reshape(-1, 28) for o in (0, 30)]
+    return torch.cat(parts, dim=1) if isinstance(X, torch.Tensor) else np.concatenate(parts, axis=1)
 
 
 class NearestNeighbour:
@@ -167,10 +166,7 @@ class RelativeInputs(torch.nn.Module):
             self.register_buffer(name, torch.as_tensor(v, dtype=torch.float32))
 
     def forward(self, x):
-        raw = x * self.sx + self.mx
-        rel = torch.cat([(raw[:, o : o + 28].reshape(-1, 14, 2) - raw[:, None, o + 28 : o + 30]).reshape(-1, 28)
-                         for o in (0, 30)], dim=1)
-        return torch.cat([x, (rel - self.mr) / self.sr], dim=1)
+        return torch.cat([x, (pusher_relative(x * self.sx + self.mx) - self.mr) / self.sr], dim=1)
 
 
 def make_net(relative: tuple | None = None):
