@@ -132,21 +132,19 @@ class NearestNeighbour:
         if relative_weight > 0 and stats is None:
             raise ValueError("NearestNeighbour: relative_weight needs the inputs' stats (mean, spread)")
         self.w, self.y = float(relative_weight), yt
-        self.mx, self.sx = (None, None) if stats is None else (np.asarray(stats[0]), np.asarray(stats[1]))
-        x = xt.numpy()
-        if self.w > 0:
-            rel = pusher_relative(x * self.sx + self.mx)
-            self.mr, self.sr = rel.mean(0), rel.std(0) + 1e-6
-        self.tree = cKDTree(self._features(x))
+        self.inputs = RelativeInputs(stats, xt) if self.w > 0 else None
+        self.tree = cKDTree(self._features(xt))
 
-    def _features(self, x: np.ndarray) -> np.ndarray:
-        if self.w <= 0:
-            return x
-        rel = pusher_relative(x * self.sx + self.mx)
-        return np.concatenate([x, self.w * (rel - self.mr) / self.sr], axis=1)
+    def _features(self, x: torch.Tensor) -> np.ndarray:
+        if self.inputs is None:
+            return x.numpy()
+        with torch.no_grad():
+            f = self.inputs(x)
+        f[:, 60:] *= self.w
+        return f.numpy()
 
     def __call__(self, x):
-        return self.y[self.tree.query(self._features(x.numpy()), k=1)[1]]
+        return self.y[self.tree.query(self._features(x), k=1)[1]]
 
     def eval(self):
         return self

@@ -251,12 +251,14 @@ class PolicyConfig:
             plan is turned back into absolute states before the read-out.
         pusher_relative_cond: also feed the FiLM condition every observed keypoint entry
             minus the pusher's entry of the same axis (normalised units, per observed step):
-            where each keypoint is from the pusher, which a nearest-neighbour lookup of the
-            demonstrations shows matters (session 15: 0.198 -> 0.49 closed loop with this
-            metric). FiLM applies the activation to each condition entry before its linear
-            map, so the plain condition offers the U-Net such differences only through its
-            layers. Needs ``obs_global_cond``; the layout is keypoint (u, v) pairs with the
-            pusher's pair at ``pusher_index``.
+            where each keypoint is from the pusher. In a nearest-neighbour lookup of the
+            demonstrations that metric lifts the closed loop from 0.198 to 0.49 (session
+            15). FiLM applies the activation to each condition entry before its linear map,
+            so the plain condition offers the U-Net such differences only through its
+            layers. Measured for ``ours`` (session 15, 200 demonstrations, 10000 steps):
+            0.260 against 0.274 on seeds 5000-5049, so it stays off. Needs
+            ``obs_global_cond``; the layout is keypoint (u, v) pairs with the pusher's pair
+            at ``pusher_index``.
     """
 
     variant: str = "ours"
