@@ -53,16 +53,21 @@ sys.path.append(str(ROOT / "benchmarks"))  # after the project: benchmarks/perce
 from mlp_baseline import K, MLPPolicy, NearestNeighbour, fit, make_net, windows  # noqa: E402
 
 
-def lookup(xt, yt, XE, YE, stats, relative_weight: float = 0.0):
-    """The nearest-neighbour learner over the demonstrations' normalised windows (xt, yt)
-    and the labels so far (XE, YE, sim units; normalised here with the demonstrations' stats);
-    ``relative_weight`` as in :class:`mlp_baseline.NearestNeighbour`."""
+def normalised(XE, YE, stats):
+    """The labels so far (XE, YE, sim units) as tensors in the demonstrations' normalisation."""
     import torch
 
     mx, sx, my, sy = stats
-    xe = torch.as_tensor((XE - mx) / sx, dtype=torch.float32)
-    ye = torch.as_tensor((YE - my) / sy, dtype=torch.float32)
-    return NearestNeighbour(torch.cat([xt, xe]), torch.cat([yt, ye]), relative_weight, (mx, sx))
+    return (torch.as_tensor((XE - mx) / sx, dtype=torch.float32), torch.as_tensor((YE - my) / sy, dtype=torch.float32))
+
+
+def lookup(xt, yt, xe, ye, stats, relative_weight: float = 0.0):
+    """The nearest-neighbour learner over the demonstrations' normalised windows (xt, yt)
+    and the normalised labels so far (xe, ye); ``relative_weight`` as in
+    :class:`mlp_baseline.NearestNeighbour`."""
+    import torch
+
+    return NearestNeighbour(torch.cat([xt, xe]), torch.cat([yt, ye]), relative_weight, stats[:2])
 
 
 def closed_loop(net, stats, seeds) -> dict:
@@ -183,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         saved = torch.load(args.out / f"round_{rows[-1]['round']}.pt", weights_only=False)
         XE, YE = saved["labels_x"], saved["labels_y"]
         if nn:
-            net = lookup(xt, yt, XE, YE, stats, args.relative_weight)
+            net = lookup(xt, yt, *normalised(XE, YE, stats), stats, args.relative_weight)
         else:
             net.load_state_dict(saved["net"])
             net.eval()
@@ -197,13 +202,12 @@ def main(argv: list[str] | None = None) -> int:
             XE, YE = np.concatenate([XE, xk]), np.concatenate([YE, yk])
             row.update({"collect_seeds": f"{cs[0]}-{cs[-1]}", **counts, "labels_total": len(XE)})
         if nn:
-            net = lookup(xt, yt, XE, YE, stats, args.relative_weight)
+            net = lookup(xt, yt, *normalised(XE, YE, stats), stats, args.relative_weight)
         elif k == 0:
             row["train_steps"] = fit(net, xt, yt, args.minutes, desc="round 0 train")
             row["train_minutes"] = args.minutes
         else:
-            xe = torch.as_tensor((XE - mx) / sx, dtype=torch.float32)
-            ye = torch.as_tensor((YE - my) / sy, dtype=torch.float32)
+            xe, ye = normalised(XE, YE, stats)
             row["train_steps"] = fit(net, xt, yt, args.round_minutes, xe, ye, args.extra_fraction,
                                      desc=f"round {k} fine-tune")
             row["train_minutes"] = args.round_minutes
