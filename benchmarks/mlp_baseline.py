@@ -100,12 +100,61 @@ class MLPPolicy:
         prev = o if self.prev is None else self.prev
         self.prev = o
         if not self.queue:
-            mx, sx, my, sy = self.stats
-            x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
+            self.queue = list(self._plan(prev, o))
+        return self.queue.pop(0)
+
+    def _plan(self, prev: np.ndarray, o: np.ndarray) -> np.ndarray:
+        """K targets (K, 2), sim units, from the window (s_{t-1}, s_t)."""
+        mx, sx, my, sy = self.stats
+        x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
+        with torch.no_grad():
+            y = np.asarray(self.net(x))[0] * sy + my
+        return y.reshape(K, 2) + (o[28:30] if self.offset else 0.0)
+
+
+def framed_windows(X: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World windows in the frame of the block nearest the pusher at the current step
+    (:mod:`policy.pushl.block_frame`): inputs (N, 60) (s_{t-1}, s_t) and absolute targets
+    (N, K, 2), sim units -> (inputs (N, 65): both states in the frame, then the frame's
+    features; targets (N, 2 K) in the frame; the frame's block (N,))."""
+    from policy.pushl.block_frame import pusher_frame, window_to_frame
+
+    S = torch.as_tensor(np.asarray(X, dtype=np.float64).reshape(-1, 2, 30))
+    Sf, Af, feats, _ = window_to_frame(S, torch.as_tensor(np.asarray(A, dtype=np.float64)))
+    j = pusher_frame(S[:, -1])[0]
+    return (torch.cat([Sf.flatten(1), feats], 1).numpy(), Af.flatten(1).numpy(), j.numpy())
+
+
+class BlockFramePolicy(MLPPolicy):
+    """:class:`MLPPolicy` in the frame of a block (``--frame block``).
+
+    The MLP (``lookup`` None) reads :func:`framed_windows`' inputs and predicts targets in
+    the frame of the block nearest the pusher now. The lookup (``lookup`` = (targets in
+    each training window's frame (N, 2 K), that frame's block (N,))) finds its neighbour by
+    its own metric on the world window and carries the neighbour's targets over from the
+    neighbour's block to the same block now: the same push against the block, wherever the
+    block lies (the default carries them over as offsets from the pusher)."""
+
+    def __init__(self, net, stats, lookup=None) -> None:
+        super().__init__(net, stats, offset=False)
+        self.lookup = lookup
+
+    def _plan(self, prev: np.ndarray, o: np.ndarray) -> np.ndarray:
+        from policy.pushl.block_frame import block_poses, from_frame_points, pusher_frame
+
+        mx, sx, my, sy = self.stats
+        window = np.concatenate([prev, o])[None]
+        if self.lookup is None:
+            inputs, _, _ = framed_windows(window, np.zeros((1, K, 2)))
+            x = torch.as_tensor((inputs - mx) / sx, dtype=torch.float32)
             with torch.no_grad():
                 y = np.asarray(self.net(x))[0] * sy + my
-            self.queue = list(y.reshape(K, 2) + (o[28:30] if self.offset else 0.0))
-        return self.queue.pop(0)
+            pose = pusher_frame(torch.as_tensor(o[None]))[1]
+        else:
+            i = int(self.net.index(torch.as_tensor((window - mx) / sx, dtype=torch.float32))[0])
+            y, j = self.lookup[0][i], int(self.lookup[1][i])
+            pose = block_poses(torch.as_tensor(o[None]))[:, j]
+        return from_frame_points(torch.as_tensor(y.reshape(1, K, 2)), pose)[0].numpy()
 
 
 def pusher_relative(X):
@@ -143,8 +192,12 @@ class NearestNeighbour:
         f[:, 60:] *= self.w
         return f.numpy()
 
+    def index(self, x) -> np.ndarray:
+        """The nearest training window of each normalised input (B, 60): indices (B,)."""
+        return self.tree.query(self._features(x), k=1)[1]
+
     def __call__(self, x):
-        return self.y[self.tree.query(self._features(x), k=1)[1]]
+        return self.y[self.index(x)]
 
     def eval(self):
         return self
@@ -215,14 +268,19 @@ def train_mlp(xt, yt, minutes: float, relative: tuple | None = None):
     return net, steps
 
 
+def make_policy(net, stats, offset: bool = True, frame: str = "world", lookup=None) -> MLPPolicy:
+    """The closed-loop wrapper of a trained net or lookup: :class:`MLPPolicy` in the world
+    frame, :class:`BlockFramePolicy` with ``frame = "block"``."""
+    return BlockFramePolicy(net, stats, lookup) if frame == "block" else MLPPolicy(net, stats, offset)
+
+
 def _episode(args):
     seed, state = args
 
     from policy.pushl.evaluate import run_episode
 
     torch.set_num_threads(1)
-    net, stats, offset = state
-    r = run_episode(MLPPolicy(net, stats, offset), seed=seed, max_steps=500)
+    r = run_episode(make_policy(*state), seed=seed, max_steps=500)
     return {"seed": seed, "success": r.success, "score": r.max_reward, "left_arena": r.block_left_arena}
 
 
@@ -247,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--targets", choices=["offset", "absolute"], default="offset",
                     help="regress the 4 targets as offsets from the current pusher (default) or as absolute "
                          "positions (what the diffusion policies predict)")
+    ap.add_argument("--frame", choices=["world", "block"], default="world",
+                    help="block: the MLP's inputs and targets are in the frame of the block nearest the pusher, and "
+                         "the lookup carries its neighbour's targets over in the frame of the neighbour's block "
+                         "(default world: as offsets from the pusher, or absolute with --targets absolute)")
     ap.add_argument("--takeover-demos", type=Path, action="append", default=[],
                     help="also run takeovers (benchmarks/policy_handover.py) from these demonstrations; repeatable")
     ap.add_argument("--takeover-fraction", type=float, default=0.9, help="takeover point, fraction of each (0.9)")
@@ -268,6 +330,10 @@ def main(argv: list[str] | None = None) -> int:
         if not p.is_file():
             print(f"mlp_baseline: error: demonstrations {p}: no such file", file=sys.stderr)
             return 2
+    if args.frame == "block" and args.targets != "offset":
+        print("mlp_baseline: error: --frame block puts the targets in the block's frame; leave --targets out",
+              file=sys.stderr)
+        return 2
     seeds = parse_seed_range(args.seeds)
     torch.manual_seed(0)
     torch.set_num_threads(1)
@@ -283,24 +349,52 @@ def main(argv: list[str] | None = None) -> int:
                   f"`s2r pushl demos` to use --windows plan-starts)", file=sys.stderr)
             return 2
         X, Y = X[ps_train], Y[ps_train]
-    mx, sx = X.mean(0), X.std(0) + 1e-6
-    my, sy = Y.mean(0), Y.std(0) + 1e-6
-    xt = torch.as_tensor((X - mx) / sx, dtype=torch.float32)
-    yt = torch.as_tensor((Y - my) / sy, dtype=torch.float32)
+    offset = args.targets == "offset"
+    lookup = None
+    Xin, Yin = X, Y
+    if args.frame == "block":
+        absolute = Y + (np.tile(X[:, 58:60], K) if offset else 0.0)
+        Fx, Fy, Fj = framed_windows(X, absolute.reshape(-1, K, 2))
+        if args.model == "mlp":
+            Xin, Yin = Fx, Fy
+        else:
+            lookup = (Fy, Fj)
+    mx, sx = Xin.mean(0), Xin.std(0) + 1e-6
+    my, sy = Yin.mean(0), Yin.std(0) + 1e-6
+    xt = torch.as_tensor((Xin - mx) / sx, dtype=torch.float32)
+    yt = torch.as_tensor((Yin - my) / sy, dtype=torch.float32)
     steps = 0
     if args.model == "nn":
         net = NearestNeighbour(xt, yt, args.relative_weight, (mx, sx))
     else:
         net, steps = train_mlp(xt, yt, args.minutes, ((mx, sx), xt) if args.relative_weight > 0 else None)
+    state = (net, (mx, sx, my, sy), offset, args.frame, lookup)
 
     def first_err(Xa, Ya):
-        with torch.no_grad():
-            p = net(torch.as_tensor((Xa - mx) / sx, dtype=torch.float32)).numpy() * sy + my
-        return float(np.median(np.linalg.norm(p[:, :2] - Ya[:, :2], axis=1)))
+        """Median first-target error (sim units) at world windows Xa against their targets Ya
+        (as :func:`windows` gives them), the block frame's carried back to the world."""
+        if args.frame == "world":
+            with torch.no_grad():
+                p = net(torch.as_tensor((Xa - mx) / sx, dtype=torch.float32)).numpy() * sy + my
+            return float(np.median(np.linalg.norm(p[:, :2] - Ya[:, :2], axis=1)))
+        from policy.pushl.block_frame import block_poses, from_frame_points, pusher_frame
+
+        cur = torch.as_tensor(Xa[:, 30:60])
+        if lookup is None:
+            fx = framed_windows(Xa, np.zeros((len(Xa), K, 2)))[0]
+            with torch.no_grad():
+                p = net(torch.as_tensor((fx - mx) / sx, dtype=torch.float32)).numpy() * sy + my
+            pose = pusher_frame(cur)[1]
+        else:
+            i = net.index(torch.as_tensor((Xa - mx) / sx, dtype=torch.float32))
+            p = lookup[0][i]
+            pose = block_poses(cur)[torch.arange(len(i)), torch.as_tensor(lookup[1][i])]
+        first = from_frame_points(torch.as_tensor(p[:, None, :2], dtype=torch.float64), pose.double())[:, 0].numpy()
+        true = Ya[:, :2] + (Xa[:, 58:60] if offset else 0.0)
+        return float(np.median(np.linalg.norm(first - true, axis=1)))
 
     import multiprocessing as mp
 
-    state = (net, (mx, sx, my, sy), args.targets == "offset")
     with mp.get_context("fork").Pool(args.workers) as pool:
         res = list(tqdm(pool.imap(_episode, [(s, state) for s in seeds]), total=len(seeds), desc=f"{args.model} closed loop",
                         unit="ep", dynamic_ncols=True))
@@ -310,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         import policy_handover
         from policy.pushl.demos import read_demos
 
-        pol = MLPPolicy(net, state[1], state[2])
+        pol = make_policy(*state)
         for path in args.takeover_demos:
             tdemos = sorted(read_demos(path)[0], key=lambda d: d["seed"])[: args.takeover_limit]
             rows = [{"checkpoint": args.model, **policy_handover.takeover(pol, d, args.takeover_fraction, 500)}
@@ -325,6 +419,7 @@ def main(argv: list[str] | None = None) -> int:
         "train_windows": len(X),
         "model": args.model,
         "relative_weight": args.relative_weight,
+        "frame": args.frame,
         "train_minutes": args.minutes if args.model == "mlp" else 0.0,
         "train_steps": steps,
         "first_target_error_train": first_err(X, Y),

@@ -50,7 +50,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.append(str(ROOT / "benchmarks"))  # after the project: benchmarks/perception.py and policy.py must not shadow packages
 
-from mlp_baseline import K, MLPPolicy, NearestNeighbour, fit, make_net, windows  # noqa: E402
+from mlp_baseline import K, NearestNeighbour, fit, framed_windows, make_net, make_policy, windows  # noqa: E402
 
 
 def normalised(XE, YE, stats):
@@ -70,12 +70,22 @@ def lookup(xt, yt, xe, ye, stats, relative_weight: float = 0.0):
     return NearestNeighbour(torch.cat([xt, xe]), torch.cat([yt, ye]), relative_weight, stats[:2])
 
 
-def closed_loop(net, stats, seeds) -> dict:
+def block_carry(X, Y, XE, YE) -> tuple[np.ndarray, np.ndarray]:
+    """The lookup's table for ``--frame block``: the demonstrations' windows (X, Y) and the
+    labels so far (XE, YE) (world inputs, offset targets, sim units) -> (targets in each
+    window's block frame (N, 2 K), that frame's block (N,)), demonstrations first."""
+    XA = np.concatenate([X, XE])
+    absolute = np.concatenate([Y, YE]) + np.tile(XA[:, 58:60], K)
+    _, Fy, Fj = framed_windows(XA, absolute.reshape(-1, K, 2))
+    return Fy, Fj
+
+
+def closed_loop(net, stats, seeds, frame: str = "world", carry=None) -> dict:
     from tqdm import tqdm
 
     from policy.pushl.evaluate import run_episode
 
-    res = [run_episode(MLPPolicy(net, stats, True), seed=s, max_steps=500)
+    res = [run_episode(make_policy(net, stats, True, frame, carry), seed=s, max_steps=500)
            for s in tqdm(seeds, desc="closed loop", unit="ep", dynamic_ncols=True)]
     return {"success_rate": float(np.mean([r.success for r in res])),
             "successes": int(sum(r.success for r in res)),
@@ -83,9 +93,13 @@ def closed_loop(net, stats, seeds) -> dict:
             "episodes_block_left_arena": int(sum(r.block_left_arena for r in res))}
 
 
-def collect(net, stats, seeds, max_steps: int) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Roll the MLP out on ``seeds``; the expert's first 4 targets at every 4th step.
-    Returns (inputs (n, 60), offset targets (n, 8), counts)."""
+def collect(net, stats, seeds, max_steps: int, frame: str = "world", carry=None, continuation: int = K
+            ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Roll the learner out on ``seeds``; at every 4th step the expert continues from the
+    exact state for ``continuation`` targets (a multiple of 4), and every 4th state of that
+    continuation becomes an entry with its next 4 targets (the first is the learner's own
+    state; the others are the expert's path back, on which a lookup then finds the rest of
+    the recovery). Returns (inputs (n, 60), offset targets (n, 8), counts)."""
     from tqdm import tqdm
 
     from policy.pushl.dagger import Labeller, check_training_seeds
@@ -95,19 +109,26 @@ def collect(net, stats, seeds, max_steps: int) -> tuple[np.ndarray, np.ndarray, 
     from policy.pushl.task import reset_state
 
     check_training_seeds(seeds)
-    lab = Labeller(MLPPolicy(net, stats, True), load_expert("expert", 4), T_s=2, T_a=K, T_p=K + 1)
-    X, Y, secs, succ = [], [], 0.0, 0
+    lab = Labeller(make_policy(net, stats, True, frame, carry), load_expert("expert", 4), T_s=2, T_a=K,
+                   T_p=continuation + 1)
+    X, Y, secs, succ, n_labels = [], [], 0.0, 0, 0
     for s in tqdm(seeds, desc="collect", unit="ep", dynamic_ncols=True):
         init = reset_state(int(s))
         lab.begin(init)
         r = run_episode(lab, PushLEnv(), init_state=init, max_steps=max_steps)
         succ += int(r.success)
         secs += lab.label_seconds
+        n_labels += len(lab.windows)
         for w in lab.windows:
             S, A = np.asarray(w["states"], np.float64), np.asarray(w["actions"], np.float64)
-            X.append(np.concatenate([S[0], S[1]]))
-            Y.append((A[1:] - S[1, 28:30]).reshape(-1))
-    return np.asarray(X), np.asarray(Y), {"labels": len(X), "label_minutes": secs / 60.0, "rollout_successes": succ}
+            for o in range(1, continuation + 1, K):  # the learner's state, then every 4th of the expert's
+                if not w["valid"][o]:
+                    break  # the continuation reached success before this step
+                idx = np.minimum(np.arange(o, o + K), len(A) - 1)
+                X.append(np.concatenate([S[o - 1], S[o]]))
+                Y.append((A[idx] - S[o, 28:30]).reshape(-1))
+    return np.asarray(X), np.asarray(Y), {"labels": n_labels, "entries": len(X), "label_minutes": secs / 60.0,
+                                          "rollout_successes": succ}
 
 
 def seed_block(spec: str, k: int) -> list[int]:
@@ -131,6 +152,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="the learner: the MLP (trained) or the nearest-neighbour lookup (nothing trained)")
     ap.add_argument("--relative-weight", type=float, default=0.0,
                     help="nn: weight of the keypoints relative to the pusher in the metric (default 0)")
+    ap.add_argument("--frame", choices=["world", "block"], default="world",
+                    help="nn: carry the neighbour's targets over as offsets from the pusher (world, default) or in "
+                         "the frame of the neighbour's block (block; mlp_baseline.py --frame block)")
+    ap.add_argument("--continuation", type=int, default=K,
+                    help="expert targets per label, a multiple of 4 (default 4: one entry per label); more adds "
+                         "every 4th state of the expert's continuation as an entry too")
     ap.add_argument("--rounds", type=int, default=3, help="DAgger rounds after the behaviour-cloning round 0 (3)")
     ap.add_argument("--minutes", type=float, default=10.0, help="round 0's training minutes (10)")
     ap.add_argument("--round-minutes", type=float, default=6.0, help="fine-tuning minutes per round (6)")
@@ -150,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
          "a number >= 0"),
         ("--relative-weight", args.relative_weight, args.relative_weight == 0 or args.model == "nn",
          "0 with --model mlp (the metric weight of the lookup, --model nn)"),
+        ("--frame", args.frame, args.frame == "world" or args.model == "nn", "world with --model mlp"),
+        ("--continuation", args.continuation, args.continuation >= K and args.continuation % K == 0,
+         f"a multiple of {K} >= {K}"),
     ) if not ok]
     if bad:
         print(f"mlp_dagger: error: {bad[0]}", file=sys.stderr)
@@ -178,31 +208,37 @@ def main(argv: list[str] | None = None) -> int:
     rows_path = args.out / "rounds.jsonl"
     rows = [json.loads(line) for line in rows_path.read_text().splitlines()] if rows_path.is_file() else []
     nn = args.model == "nn"
-    if rows and (rows[0].get("model", "mlp"), rows[0].get("relative_weight")) != (args.model, args.relative_weight if nn else None):
+    flags = (args.model, args.relative_weight if nn else None, args.frame, args.continuation)
+    if rows and (rows[0].get("model", "mlp"), rows[0].get("relative_weight"), rows[0].get("frame", "world"),
+                 rows[0].get("continuation", K)) != flags:
         print(f"mlp_dagger: error: {rows_path} holds rounds of --model {rows[0].get('model', 'mlp')} "
-              f"(relative weight {rows[0].get('relative_weight')}), not of these flags: use another --out",
-              file=sys.stderr)
+              f"(relative weight {rows[0].get('relative_weight')}, frame {rows[0].get('frame', 'world')}, "
+              f"continuation {rows[0].get('continuation', K)}), not of these flags: use another --out", file=sys.stderr)
         return 2
+    carry = None
     net, XE, YE = make_net(), np.zeros((0, 60)), np.zeros((0, 2 * K))
     if rows:  # continue after the last finished round
         saved = torch.load(args.out / f"round_{rows[-1]['round']}.pt", weights_only=False)
         XE, YE = saved["labels_x"], saved["labels_y"]
         if nn:
             net = lookup(xt, yt, *normalised(XE, YE, stats), stats, args.relative_weight)
+            carry = block_carry(X, Y, XE, YE) if args.frame == "block" else None
         else:
             net.load_state_dict(saved["net"])
             net.eval()
         print(f"mlp_dagger: continuing after round {rows[-1]['round']} ({len(XE)} labels)", file=sys.stderr)
     for k in range(len(rows), args.rounds + 1):
         row: dict = {"round": k, "model": args.model, "relative_weight": args.relative_weight if nn else None,
-                     "demos": str(args.demos), "demo_windows": len(X)}
+                     "frame": args.frame, "continuation": args.continuation, "demos": str(args.demos),
+                     "demo_windows": len(X)}
         if k > 0:
             cs = seed_block(args.collect_seeds, k)
-            xk, yk, counts = collect(net, stats, cs, args.collect_steps)
+            xk, yk, counts = collect(net, stats, cs, args.collect_steps, args.frame, carry, args.continuation)
             XE, YE = np.concatenate([XE, xk]), np.concatenate([YE, yk])
             row.update({"collect_seeds": f"{cs[0]}-{cs[-1]}", **counts, "labels_total": len(XE)})
         if nn:
             net = lookup(xt, yt, *normalised(XE, YE, stats), stats, args.relative_weight)
+            carry = block_carry(X, Y, XE, YE) if args.frame == "block" else None
         elif k == 0:
             row["train_steps"] = fit(net, xt, yt, args.minutes, desc="round 0 train")
             row["train_minutes"] = args.minutes
@@ -211,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             row["train_steps"] = fit(net, xt, yt, args.round_minutes, xe, ye, args.extra_fraction,
                                      desc=f"round {k} fine-tune")
             row["train_minutes"] = args.round_minutes
-        row.update({"seeds": args.seeds, **closed_loop(net, stats, seeds)})
+        row.update({"seeds": args.seeds, **closed_loop(net, stats, seeds, args.frame, carry)})
         save_round(args.out, k, None if nn else net, stats, XE, YE)
         rows.append(row)
         report(rows_path, row, len(seeds), len(XE), args.json)

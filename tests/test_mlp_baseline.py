@@ -107,6 +107,38 @@ def test_bad_takeover_arguments_are_one_line(tmp_path, capsys):
         assert f"--relative-weight = {float(bad)}: expected a number >= 0" in capsys.readouterr().err
     assert mb.main(["--takeover-demos", str(tmp_path / "none.hdf5")]) == 2
     assert "none.hdf5: no such file" in capsys.readouterr().err
+    assert mb.main(["--frame", "block", "--targets", "absolute"]) == 2
+    assert "--frame block puts the targets in the block's frame" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         mb.main(["--targets", "polar"])
     assert e.value.code == 2 and "invalid choice: 'polar'" in capsys.readouterr().err
+
+
+def test_the_block_frame_lookup_carries_the_targets_over_with_the_block():
+    import math
+
+    from policy.pushl.task import observation_from_state
+
+    # one training window: the pusher beside L0, its 4 targets along L0's x axis
+    p0, p1 = np.array([200.0, 200.0, 0.0]), np.array([400.0, 400.0, 1.0])
+    s = observation_from_state(np.r_[p0, p1, 200.0, 180.0])
+    X = np.r_[s, s][None]
+    A = np.array([[[210.0 + 5 * k, 180.0] for k in range(mb.K)]])
+    Fx, Fy, Fj = mb.framed_windows(X, A)
+    assert Fx.shape == (1, 65) and Fj.tolist() == [0]
+    stats = (X.mean(0), np.ones(60), np.zeros(2 * mb.K), np.ones(2 * mb.K))
+    nn = mb.NearestNeighbour(torch.zeros(1, 60), torch.as_tensor(Fy, dtype=torch.float32))
+    # the query: L0 turned by 0.5 rad about its origin, the pusher turned with it
+    q0 = p0 + np.array([0.0, 0.0, 0.5])
+    c, s_ = math.cos(0.5), math.sin(0.5)
+    pusher = p0[:2] + np.array([[c, -s_], [s_, c]]) @ np.array([0.0, -20.0])
+    pol = mb.make_policy(nn, stats, True, "block", (Fy, Fj))
+    pol.reset()
+    first = pol.act(observation_from_state(np.r_[q0, p1, pusher]))
+    want = p0[:2] + np.array([[c, -s_], [s_, c]]) @ np.array([10.0, -20.0])
+    assert np.allclose(first, want, atol=1e-6)
+    # carried over as an offset from the pusher instead, the target does not turn with the block
+    plain = mb.make_policy(mb.NearestNeighbour(torch.zeros(1, 60), torch.as_tensor(A.reshape(1, -1) - np.tile(s[28:30], mb.K))),
+                           stats, True)
+    plain.reset()
+    assert np.allclose(plain.act(observation_from_state(np.r_[q0, p1, pusher])), pusher + [10.0, 0.0])

@@ -28,6 +28,8 @@ def test_round_k_shifts_the_seed_range_by_its_size():
     (["--relative-weight", "-1"], "--relative-weight = -1.0: expected a number >= 0"),
     (["--relative-weight", "inf"], "--relative-weight = inf: expected a number >= 0"),
     (["--relative-weight", "2"], "--relative-weight = 2.0: expected 0 with --model mlp"),
+    (["--continuation", "6"], "--continuation = 6: expected a multiple of 4 >= 4"),
+    (["--continuation", "0"], "--continuation = 0: expected a multiple of 4 >= 4"),
     (["--demos", "no/such.hdf5"], "demonstrations no/such.hdf5: no such file"),
     (["--collect-seeds", "99980-99999", "--rounds", "2"], "100000"),  # round 2 would reach the test seeds
 ])
@@ -45,7 +47,34 @@ def test_a_rerun_with_another_learner_is_refused_before_any_work(tmp_path, capsy
     out.mkdir()
     (out / "rounds.jsonl").write_text(json.dumps({"round": 0, "model": "nn", "relative_weight": 2.0}) + "\n")
     assert md.main(["--demos", str(DEMOS), "--out", str(out), "--model", "nn", "--relative-weight", "1"]) == 2
-    assert "holds rounds of --model nn (relative weight 2.0)" in capsys.readouterr().err
+    assert "holds rounds of --model nn (relative weight 2.0, frame world, continuation 4)" in capsys.readouterr().err
     assert md.main(["--demos", str(DEMOS), "--out", str(out)]) == 2  # the MLP
     assert "use another --out" in capsys.readouterr().err
+    # the same lookup, carried over in another frame
+    assert md.main(["--demos", str(DEMOS), "--out", str(out), "--model", "nn", "--relative-weight", "2",
+                    "--frame", "block"]) == 2
+    assert "frame world, continuation 4), not of these flags" in capsys.readouterr().err
+    assert md.main(["--demos", str(DEMOS), "--out", str(tmp_path / "o2"), "--frame", "block"]) == 2
+    assert "--frame = 'block': expected world with --model mlp" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["rounds.jsonl"]
+
+
+def test_a_longer_continuation_adds_the_expert_path_as_entries():
+    import numpy as np
+    import torch
+
+    import mlp_baseline as mb
+
+    X, Y, _ = mb.windows(DEMOS)
+    mx, sx, my, sy = X.mean(0), X.std(0) + 1e-6, Y.mean(0), Y.std(0) + 1e-6
+    nn = mb.NearestNeighbour(torch.as_tensor((X - mx) / sx, dtype=torch.float32),
+                             torch.as_tensor((Y - my) / sy, dtype=torch.float32))
+    xs, ys, counts = md.collect(nn, (mx, sx, my, sy), [6000], 8, continuation=8)
+    # 8 learner steps: labels at steps 0 and 4, each with the learner's state and the expert's 4th
+    assert counts["labels"] == 2 and counts["entries"] == 4 and xs.shape == (4, 60) and ys.shape == (4, 8)
+    # an entry on the expert's path starts where the label's 4 targets have taken the pusher:
+    # its previous observation is the one after the label's 3rd target, so the pair moved
+    assert not np.allclose(xs[1, 30:60], xs[0, 30:60])
+    xs4, ys4, c4 = md.collect(nn, (mx, sx, my, sy), [6000], 8)
+    assert c4["labels"] == 2 and c4["entries"] == 2
+    assert np.allclose(xs4, xs[[0, 2]]) and np.allclose(ys4, ys[[0, 2]])  # the learner's own states are the same

@@ -115,6 +115,33 @@ def test_pusher_relative_cond_is_recorded_and_fixed_for_the_run(tmp_path, capsys
     assert "pusher_relative_cond cannot change" in capsys.readouterr().err
 
 
+def test_the_block_frame_is_recorded_and_fixed_for_the_run_and_trains_in_that_frame(tmp_path, capsys):
+    import numpy as np
+    import torch
+
+    from policy.diffusion.config import TrainConfig, policy_config_from_dict
+    from policy.diffusion.dataset import load_demonstrations
+    from policy.diffusion.normalizer import Normalizer
+    from policy.diffusion.trainer import Trainer
+
+    data, out, args, ck = _toy_run(tmp_path, "--frame", "block")
+    assert ck["policy_config"]["frame"] == "block"
+    # the FiLM maps read T_s * 30 + 5 (the frame's pose and block) entries beside the step embedding's 64
+    film = [v for k, v in ck["model"].items() if k.endswith("film.1.weight")]
+    assert len(film) == 8 and all(w.shape[1] == 64 + 65 for w in film)
+    assert _plan_calls(out, capsys) == 2
+    assert main(args + ["--resume", "--frame", "world"]) == 2
+    assert "frame cannot change" in capsys.readouterr().err
+    # the trainer's normalisers are fitted on the windows as seen from each one's frame
+    tr = Trainer(load_demonstrations(data), policy_config_from_dict(ck["policy_config"]),
+                 TrainConfig(steps=1, batch_size=8), tmp_path / "t")
+    S, A = tr.windows.get(torch.arange(len(tr.windows)))[:2]
+    Sf, Af = tr._in_frame(S, A)
+    fit_f, fit_w = Normalizer.fit(Sf.reshape(-1, 30).numpy()), Normalizer.fit(S.reshape(-1, 30).numpy())
+    assert np.allclose(tr.state_norm.offset, fit_f.offset) and not np.allclose(tr.state_norm.offset, fit_w.offset)
+    assert np.allclose(tr.action_norm.scale, Normalizer.fit(Af.reshape(-1, 2).numpy()).scale)
+
+
 def test_relative_states_and_prediction_type_are_recorded_and_fixed_for_the_run(tmp_path, capsys):
     import torch
 

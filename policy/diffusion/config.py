@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 VARIANTS: tuple[str, ...] = ("ours", "ours-no-inv", "dp")
+#: Frames a policy may see its windows in (``PolicyConfig.frame``).
+FRAMES: tuple[str, ...] = ("world", "block")
 
 
 @dataclass
@@ -259,6 +261,16 @@ class PolicyConfig:
             0.260 against 0.274 on seeds 5000-5049, so it stays off. Needs
             ``obs_global_cond``; the layout is keypoint (u, v) pairs with the pusher's pair
             at ``pusher_index``.
+        frame: ``"world"`` (the table's frame) or ``"block"``: every window (observed
+            and predicted states, actions) is seen from the block nearest the pusher at the
+            current step (:mod:`policy.pushl.block_frame`: turned into that block's frame,
+            its keypoints first), and the FiLM condition also gets that block's pose and
+            index (5 numbers); the plan's actions are turned back to the world before they
+            leave the model. A push is then one pattern wherever the block lies. Measured
+            beside the world frame (session 16, 200 demonstrations, seeds 5000-5049, no
+            successes either way): ``ours`` 0.350 / 0.331 against 0.270 / 0.274 at steps
+            8000 / 10000; the plain MLP 0.421 against 0.230. Needs the Push-L layout
+            (``state_dim`` 30, pusher at 28) and ``obs_global_cond``.
     """
 
     variant: str = "ours"
@@ -273,6 +285,7 @@ class PolicyConfig:
     pusher_loss_weight: float = 1.0
     relative_states: bool = False
     pusher_relative_cond: bool = False
+    frame: str = "world"
     unet: UNetConfig = field(default_factory=UNetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     inverse: InverseDynamicsConfig = field(default_factory=InverseDynamicsConfig)
@@ -312,6 +325,17 @@ class PolicyConfig:
                                           or not 0 <= self.pusher_index <= self.state_dim - 2):
             raise ConfigError(f"pusher_relative_cond needs (u, v) pairs: state_dim = {self.state_dim} and "
                               f"pusher_index = {self.pusher_index} must be even, the pusher's pair inside the state")
+        if self.frame not in FRAMES:
+            raise ConfigError(f"frame = {self.frame!r}: expected one of {', '.join(FRAMES)}")
+        if self.frame == "block":
+            from policy.pushl.block_frame import KEYPOINT_WIDTH, STATE_WIDTH
+
+            if self.state_dim != STATE_WIDTH or self.pusher_index != KEYPOINT_WIDTH:
+                raise ConfigError(f"frame = 'block' needs the Push-L layout (state_dim = {STATE_WIDTH}, pusher_index "
+                                  f"= {KEYPOINT_WIDTH}), not state_dim = {self.state_dim}, pusher_index = "
+                                  f"{self.pusher_index}")
+            if not self.obs_global_cond:
+                raise ConfigError("frame = 'block' needs obs_global_cond = True (the frame's pose enters that condition)")
         if self.inverse.T_h > self.T_s:
             raise ConfigError(f"T_h = {self.inverse.T_h} must not exceed T_s = {self.T_s}")
         self.diffusion.validate()
@@ -322,7 +346,11 @@ class PolicyConfig:
         if not self.obs_global_cond:
             return 0
         per_step = self.state_dim + (self.state_dim - 2 if self.pusher_relative_cond else 0)
-        return self.T_s * per_step
+        if self.frame != "block":
+            return self.T_s * per_step
+        from policy.pushl.block_frame import FRAME_FEATURES
+
+        return self.T_s * per_step + FRAME_FEATURES
 
     @property
     def uses_states(self) -> bool:

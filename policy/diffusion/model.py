@@ -86,18 +86,29 @@ class DiffusionPolicyModel(nn.Module):
         return self.relative_gain.clone()
 
     # ---- helpers ---------------------------------------------------------------------
-    def _cond(self, obs: torch.Tensor) -> torch.Tensor | None:
+    def _cond(self, obs: torch.Tensor, frame: torch.Tensor | None = None) -> torch.Tensor | None:
         """The FiLM condition from the normalised observation (B, T_s, S): the flattened
         states, and with ``pusher_relative_cond`` each step's other entries minus the
-        pusher's entry of the same axis (B, T_s * (2 S - 2) in all; ``cfg.cond_dim``)."""
+        pusher's entry of the same axis (B, T_s * (2 S - 2)); with ``frame = "block"`` the
+        frame's features (B, 5, :func:`policy.pushl.block_frame.frame_features`) last, so
+        ``cfg.cond_dim`` entries in all."""
         if not self.cfg.obs_global_cond:
             return None
-        if not self.cfg.pusher_relative_cond:
-            return obs.flatten(1)
-        p = self.cfg.pusher_index
-        others = torch.cat([obs[..., :p], obs[..., p + 2 :]], dim=-1)  # (B, T_s, S - 2), (u, v) pairs
-        rel = others - obs[..., p : p + 2].repeat(1, 1, others.shape[-1] // 2)
-        return torch.cat([obs, rel], dim=-1).flatten(1)
+        if self.cfg.pusher_relative_cond:
+            p = self.cfg.pusher_index
+            others = torch.cat([obs[..., :p], obs[..., p + 2 :]], dim=-1)  # (B, T_s, S - 2), (u, v) pairs
+            rel = others - obs[..., p : p + 2].repeat(1, 1, others.shape[-1] // 2)
+            cond = torch.cat([obs, rel], dim=-1).flatten(1)
+        else:
+            cond = obs.flatten(1)
+        if self.cfg.frame != "block":
+            return cond
+        if frame is None:
+            from s2r.core.errors import ConfigError
+
+            raise ConfigError("this policy sees its windows in the block frame: pass the frame's features "
+                              "(policy.pushl.block_frame.window_to_frame) or plan through plan_actions")
+        return torch.cat([cond, frame.to(cond.dtype)], dim=1)
 
     def _known_mask(self, batch: int) -> torch.Tensor | None:
         if not self.cfg.uses_states:
@@ -115,17 +126,20 @@ class DiffusionPolicyModel(nn.Module):
         noise: torch.Tensor,
         valid: torch.Tensor | None = None,
         perturbation: torch.Tensor | None = None,
+        frame: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Per-sample losses (B,) on one normalised batch.
 
         Returns ``loss`` (diffusion hybrid loss), ``mse``, ``vb`` and, for ``ours``, ``inv``.
         ``noise`` (and ``perturbation``, the input-perturbation xi, needed only when
         ``diffusion.input_perturbation`` > 0) must have the shape of the diffused sequence.
+        ``frame``: the windows' frame features (B, 5) when ``cfg.frame = "block"`` (states
+        and actions are then already in each window's frame).
         """
         cfg = self.cfg
         obs = states[:, : cfg.T_s]
         x0 = self.to_diffused(states) if cfg.uses_states else actions
-        cond = self._cond(obs)
+        cond = self._cond(obs, frame)
         terms = self.diffusion.training_losses(
             lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0]), self.entry_weights,
             perturbation,
@@ -157,14 +171,17 @@ class DiffusionPolicyModel(nn.Module):
         num_steps: int | None = None,
         temperature: float | None = None,
         net: Callable[..., torch.Tensor] | None = None,
+        frame: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Normalised observations (B, T_s, S) -> ``actions`` (B, T_a, A) normalised and the
         raw prediction ``states`` (B, T_p, S) or ``action_seq`` (B, T_p, A).
 
-        ``net``: a stand-in for ``self.unet`` with the same call signature (a traced copy)."""
+        ``net``: a stand-in for ``self.unet`` with the same call signature (a traced copy).
+        ``frame``: the frame features (B, 5) of a block-frame policy, whose observations
+        are then in that frame (:meth:`plan_actions` does both)."""
         cfg = self.cfg
         B = obs.shape[0]
-        cond = self._cond(obs)
+        cond = self._cond(obs, frame)
         unet = net or self.unet
         if cond is None:
             fn = lambda x, tt: unet(x, tt)  # noqa: E731
@@ -197,15 +214,24 @@ class DiffusionPolicyModel(nn.Module):
         readout: str | None = None,
         **kw,
     ) -> torch.Tensor:
-        """Raw observations (B, T_s, S) in sim units -> T_a raw actions (B, T_a, A), sim units.
+        """Raw observations (B, T_s, S) in sim units -> T_a raw actions (B, T_a, A), sim units
+        (world frame; a block-frame policy turns its observations into the frame of the
+        block nearest the pusher and its actions back).
 
         ``readout``: ``"inverse"`` (ours), ``"pusher"`` (predicted pusher positions; the
         ours-no-inv read-out, also usable on an ``ours`` model) or ``"action"`` (dp);
         None = the variant's own.
         """
         readout = self._checked_readout(readout)
-        out = self.plan(state_norm.normalize(obs_raw), generator, **kw)
-        return self.readout_actions(out, state_norm, action_norm, readout)
+        if self.cfg.frame != "block":
+            out = self.plan(state_norm.normalize(obs_raw), generator, **kw)
+            return self.readout_actions(out, state_norm, action_norm, readout)
+        from policy.pushl.block_frame import from_frame_points, window_to_frame
+
+        obs_f, _, feats, pose = window_to_frame(obs_raw)
+        out = self.plan(state_norm.normalize(obs_f), generator, frame=feats, **kw)
+        acts = self.readout_actions(out, state_norm, action_norm, readout)
+        return from_frame_points(acts.double(), pose.double()).to(acts.dtype)
 
     def _checked_readout(self, readout: str | None) -> str:
         readout = readout or self.default_readout

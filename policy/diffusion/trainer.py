@@ -94,14 +94,24 @@ class Trainer:
                                      extra=self.extra, extra_fraction=train_cfg.extra_fraction,
                                      windows=train_cfg.windows)
         self.gen = torch.Generator().manual_seed(train_cfg.seed)
+        every_window = None
         if normalizers is None:
-            norm_states, norm_actions = self.windows.normalizer_data()
-            normalizers = (Normalizer.fit(norm_states), Normalizer.fit(norm_actions))
+            if policy_cfg.frame == "block":
+                # every window in its own frame (turning the scene about the goal centre turns
+                # the frame with it, so a turned window's content is the same)
+                every_window = self._in_frame(*self.windows.get(torch.arange(len(self.windows)))[:2])
+                normalizers = (Normalizer.fit(every_window[0].reshape(-1, every_window[0].shape[-1]).numpy()),
+                               Normalizer.fit(every_window[1].reshape(-1, every_window[1].shape[-1]).numpy()))
+            else:
+                norm_states, norm_actions = self.windows.normalizer_data()
+                normalizers = (Normalizer.fit(norm_states), Normalizer.fit(norm_actions))
         self.state_norm, self.action_norm = normalizers
         if policy_cfg.relative_states:
             # (a resumed or fine-tuned run loads the saved gain with the weights afterwards)
-            every_window = self.windows.get(torch.arange(len(self.windows)))[0]
-            gain = self.model.fit_relative_gain(self.state_norm.normalize(every_window))
+            if every_window is None:
+                S_all, A_all = self.windows.get(torch.arange(len(self.windows)))[:2]
+                every_window = self._in_frame(S_all, A_all) if policy_cfg.frame == "block" else (S_all, A_all)
+            gain = self.model.fit_relative_gain(self.state_norm.normalize(every_window[0]))
             self.ema.model.relative_gain.copy_(gain)
         self.sampled = np.zeros(1 + len(self.extra), dtype=np.int64)  # windows drawn per source
         self.init_from: dict[str, Any] | None = None
@@ -110,11 +120,23 @@ class Trainer:
         self.history: list[dict[str, Any]] = []
         self.best_score = -1.0
 
+    def _in_frame(self, S: torch.Tensor, A: torch.Tensor, features: bool = False):
+        """World windows (states (B, T_p, S), actions (B, T_p, A)) -> the same in the frame of
+        each window's current step (``frame = "block"``); with ``features`` also the frame
+        features (B, 5) for the condition."""
+        from policy.pushl.block_frame import window_to_frame
+
+        Sf, Af, feats, _ = window_to_frame(S, A, current=self.pcfg.T_s - 1)
+        return (Sf, Af, feats) if features else (Sf, Af)
+
     # ---- one step --------------------------------------------------------------------
     def train_step(self) -> dict[str, float]:
         cfg = self.tcfg
         which, S, A, V = self.windows.sample_indexed(cfg.batch_size, self.gen)
         self.sampled += np.bincount(self.windows.source_of(which.numpy()), minlength=len(self.sampled))
+        frame = None
+        if self.pcfg.frame == "block":
+            S, A, frame = self._in_frame(S, A, features=True)
         Sn, An = self.state_norm.normalize(S), self.action_norm.normalize(A)
         t, w = self.tsampler.sample(cfg.batch_size, self.gen)
         x = Sn if self.pcfg.uses_states else An
@@ -122,7 +144,7 @@ class Trainer:
         # input-perturbation xi: drawn only when on, so runs without it keep their random stream
         xi = torch.randn(x.shape, generator=self.gen) if self.pcfg.diffusion.input_perturbation > 0 else None
         self.model.train()
-        terms = self.model.compute_losses(Sn, An, t, noise, V, xi)
+        terms = self.model.compute_losses(Sn, An, t, noise, V, xi, frame)
         loss = self.model.total_loss(terms, w)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
