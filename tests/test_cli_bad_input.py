@@ -258,6 +258,8 @@ CASES = [
                                 "--timestep-sampler", "ddim"], "--timestep-sampler"),
     ("train-horizon-1", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--horizon", "1"],
      "--horizon"),
+    ("train-frame", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run", "--frame", "table"],
+     "--frame"),
     ("train-out-file", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "{text}"], "not a folder"),
     ("train-nan-demos", ["policy", "train", "--data", "{demos_nan}", "--variant", "dp", "--out", "run"],
      "demo_1/actions holds NaN or inf"),
