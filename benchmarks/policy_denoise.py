@@ -124,6 +124,10 @@ def main(argv: list[str] | None = None) -> int:
         pol = load_policy_from_checkpoint(args.checkpoint)
         if pol.model.inverse is None:
             raise S2RError(f"checkpoint {args.checkpoint}: variant {pol.cfg.variant}, expected ours (an inverse model)")
+        if pol.cfg.frame != "world":
+            raise S2RError(f"checkpoint {args.checkpoint}: frame = {pol.cfg.frame!r}; this script noises the "
+                           "world-frame windows (judge a block-frame checkpoint with `s2r policy eval` or "
+                           "benchmarks/policy_handover.py)")
         T = pol.model.diffusion.num_timesteps
         if max(args.t) >= T:
             raise S2RError(f"--t {max(args.t)}: the checkpoint's diffusion has steps 0..{T - 1}")

@@ -147,6 +147,10 @@ def main(argv: list[str] | None = None) -> int:
         loaded = [load_checkpoint(c) for c in args.checkpoints]
         cfgs = [policy_config_from_dict(d["policy_config"]) for d in loaded]
         for c, cfg in zip(args.checkpoints, cfgs):
+            if cfg.frame != "world":
+                raise S2RError(f"checkpoint {c}: frame = {cfg.frame!r}; this script reads the plans in the world "
+                               "frame (judge a block-frame checkpoint with `s2r policy eval` or "
+                               "benchmarks/policy_handover.py)")
             if (cfg.T_s, cfg.T_a) != (cfgs[0].T_s, cfgs[0].T_a):
                 raise S2RError(f"checkpoint {c}: T_s = {cfg.T_s}, T_a = {cfg.T_a}; the first checkpoint has "
                                f"{cfgs[0].T_s}, {cfgs[0].T_a} (one run compares plans of one shape)")
