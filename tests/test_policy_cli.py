@@ -136,10 +136,16 @@ def test_the_block_frame_is_recorded_and_fixed_for_the_run_and_trains_in_that_fr
     tr = Trainer(load_demonstrations(data), policy_config_from_dict(ck["policy_config"]),
                  TrainConfig(steps=1, batch_size=8), tmp_path / "t")
     S, A = tr.windows.get(torch.arange(len(tr.windows)))[:2]
-    Sf, Af = tr._in_frame(S, A)
+    Sf, Af, _ = tr._in_frame(S, A)
     fit_f, fit_w = Normalizer.fit(Sf.reshape(-1, 30).numpy()), Normalizer.fit(S.reshape(-1, 30).numpy())
     assert np.allclose(tr.state_norm.offset, fit_f.offset) and not np.allclose(tr.state_norm.offset, fit_w.offset)
     assert np.allclose(tr.action_norm.scale, Normalizer.fit(Af.reshape(-1, 2).numpy()).scale)
+    # with relative states the gain is fitted on the windows in their frame too
+    (tmp_path / "rel").mkdir()
+    _, out_rel, _, ck_rel = _toy_run(tmp_path / "rel", "--frame", "block", "--relative-states")
+    cur = Sf[:, ck_rel["policy_config"]["T_s"] - 1 : ck_rel["policy_config"]["T_s"]]
+    span = (tr.state_norm.normalize(Sf) - tr.state_norm.normalize(cur)).abs().amax(0).clamp_min(1e-3)
+    assert torch.allclose(ck_rel["model"]["relative_gain"], 1.0 / span, rtol=1e-4)
 
 
 def test_relative_states_and_prediction_type_are_recorded_and_fixed_for_the_run(tmp_path, capsys):

@@ -94,24 +94,21 @@ class Trainer:
                                      extra=self.extra, extra_fraction=train_cfg.extra_fraction,
                                      windows=train_cfg.windows)
         self.gen = torch.Generator().manual_seed(train_cfg.seed)
-        every_window = None
+        seen = None  # every window's states and actions as the model sees them, when needed
         if normalizers is None:
             if policy_cfg.frame == "block":
-                # every window in its own frame (turning the scene about the goal centre turns
-                # the frame with it, so a turned window's content is the same)
-                every_window = self._in_frame(*self.windows.get(torch.arange(len(self.windows)))[:2])
-                normalizers = (Normalizer.fit(every_window[0].reshape(-1, every_window[0].shape[-1]).numpy()),
-                               Normalizer.fit(every_window[1].reshape(-1, every_window[1].shape[-1]).numpy()))
+                # each window in its own frame (turning the scene about the goal centre turns the
+                # frame with it, so a turned window's content is the same)
+                seen = self._every_window()
+                normalizers = tuple(Normalizer.fit(x.reshape(-1, x.shape[-1]).numpy()) for x in seen)
             else:
                 norm_states, norm_actions = self.windows.normalizer_data()
                 normalizers = (Normalizer.fit(norm_states), Normalizer.fit(norm_actions))
         self.state_norm, self.action_norm = normalizers
         if policy_cfg.relative_states:
             # (a resumed or fine-tuned run loads the saved gain with the weights afterwards)
-            if every_window is None:
-                S_all, A_all = self.windows.get(torch.arange(len(self.windows)))[:2]
-                every_window = self._in_frame(S_all, A_all) if policy_cfg.frame == "block" else (S_all, A_all)
-            gain = self.model.fit_relative_gain(self.state_norm.normalize(every_window[0]))
+            states = (seen or self._every_window())[0]
+            gain = self.model.fit_relative_gain(self.state_norm.normalize(states))
             self.ema.model.relative_gain.copy_(gain)
         self.sampled = np.zeros(1 + len(self.extra), dtype=np.int64)  # windows drawn per source
         self.init_from: dict[str, Any] | None = None
@@ -120,14 +117,19 @@ class Trainer:
         self.history: list[dict[str, Any]] = []
         self.best_score = -1.0
 
-    def _in_frame(self, S: torch.Tensor, A: torch.Tensor, features: bool = False):
+    def _in_frame(self, S: torch.Tensor, A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """World windows (states (B, T_p, S), actions (B, T_p, A)) -> the same in the frame of
-        each window's current step (``frame = "block"``); with ``features`` also the frame
-        features (B, 5) for the condition."""
+        each window's current step, and the frame features (B, 5) for the condition
+        (``frame = "block"``)."""
         from policy.pushl.block_frame import window_to_frame
 
-        Sf, Af, feats, _ = window_to_frame(S, A, current=self.pcfg.T_s - 1)
-        return (Sf, Af, feats) if features else (Sf, Af)
+        return window_to_frame(S, A, current=self.pcfg.T_s - 1)[:3]
+
+    def _every_window(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """States and actions of every training window, as the model sees them (in their
+        frame with ``frame = "block"``)."""
+        S, A = self.windows.get(torch.arange(len(self.windows)))[:2]
+        return self._in_frame(S, A)[:2] if self.pcfg.frame == "block" else (S, A)
 
     # ---- one step --------------------------------------------------------------------
     def train_step(self) -> dict[str, float]:
@@ -136,7 +138,7 @@ class Trainer:
         self.sampled += np.bincount(self.windows.source_of(which.numpy()), minlength=len(self.sampled))
         frame = None
         if self.pcfg.frame == "block":
-            S, A, frame = self._in_frame(S, A, features=True)
+            S, A, frame = self._in_frame(S, A)
         Sn, An = self.state_norm.normalize(S), self.action_norm.normalize(A)
         t, w = self.tsampler.sample(cfg.batch_size, self.gen)
         x = Sn if self.pcfg.uses_states else An
