@@ -1,7 +1,7 @@
 """Diagnostic: does on-policy expert data (DAgger) make a plain MLP solve Push-L closed loop?
 
     python benchmarks/mlp_dagger.py --demos runs/demos_ps/ps_200.hdf5 --out runs/mlp_dagger
-        [--model mlp|nn] [--relative-weight 0] [--rounds 3] [--minutes 10] [--round-minutes 6] [--collect-seeds 6000-6039]
+        [--model mlp|nn] [--relative-weight 0] [--frame world|block] [--continuation 4] [--rounds 3] [--minutes 10] [--round-minutes 6] [--collect-seeds 6000-6039]
         [--collect-steps 300] [--extra-fraction 0.5] [--seeds 5000-5049] [--json]
 
 The learner is ``benchmarks/mlp_baseline.py``'s MLP (3 x 512, (s_{t-1}, s_t) -> the next 4
@@ -26,7 +26,12 @@ nothing is trained; each round's lookup table is the demonstrations plus every l
 (``--minutes``, ``--round-minutes`` and ``--extra-fraction`` do not apply). A lookup
 reproduces each label exactly where it was taken, so this asks whether on-policy labels
 suffice when the learner's fit is not in the way: does the closed loop climb as the labels
-grow? One torch
+grow? ``--frame block`` carries the lookup's targets over in the frame of the
+neighbour's block (``mlp_baseline.py --frame block``). ``--continuation N`` lets the expert
+continue for N targets from each labelled state and adds every 4th state of that path as an
+entry too (``labels_total`` then counts entries), so a retrieved recovery can go on past its
+first 4 targets (session 16: one round lowers the block-frame lookup 0.555 -> 0.537, where
+4-target labels lower it to 0.479). One torch
 thread, one process: it is meant to run beside a training run on the other core.
 
 Everything a round produces is saved under ``--out`` (``round_<k>.pt``: the network,
