@@ -220,13 +220,14 @@ class RelativeInputs(torch.nn.Module):
         return torch.cat([x, (pusher_relative(x * self.sx + self.mx) - self.mr) / self.sr], dim=1)
 
 
-def make_net(relative: tuple | None = None):
-    """The 3 x 512 SiLU MLP: (s_{t-1}, s_t) (60 numbers) -> the next K targets (2 K numbers).
-    ``relative`` = (stats, normalised training inputs) puts :class:`RelativeInputs` first
-    (116 inputs: the keypoints relative to the pusher as well)."""
+def make_net(relative: tuple | None = None, inputs: int = 60):
+    """The 3 x 512 SiLU MLP: ``inputs`` numbers ((s_{t-1}, s_t): 60; :func:`framed_windows`:
+    65) -> the next K targets (2 K numbers). ``relative`` = (stats, normalised training
+    inputs) puts :class:`RelativeInputs` first (60 world inputs -> 116: the keypoints
+    relative to the pusher as well)."""
 
     first = [] if relative is None else [RelativeInputs(*relative)]
-    d = 60 if relative is None else 116
+    d = inputs if relative is None else 116
     return torch.nn.Sequential(*first, torch.nn.Linear(d, 512), torch.nn.SiLU(), torch.nn.Linear(512, 512),
                                torch.nn.SiLU(), torch.nn.Linear(512, 512), torch.nn.SiLU(), torch.nn.Linear(512, 2 * K))
 
@@ -262,8 +263,9 @@ def fit(net, xt, yt, minutes: float, xe=None, ye=None, extra_fraction: float = 0
 
 
 def train_mlp(xt, yt, minutes: float, relative: tuple | None = None):
-    """(net, steps): :func:`make_net` trained by :func:`fit` on the demonstrations alone."""
-    net = make_net(relative)
+    """(net, steps): :func:`make_net` for the inputs ``xt`` (N, D), trained by :func:`fit` on
+    the demonstrations alone."""
+    net = make_net(relative, xt.shape[1])
     steps = fit(net, xt, yt, minutes)
     return net, steps
 
@@ -333,6 +335,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.frame == "block" and args.targets != "offset":
         print("mlp_baseline: error: --frame block puts the targets in the block's frame; leave --targets out",
               file=sys.stderr)
+        return 2
+    if args.frame == "block" and args.model == "mlp" and args.relative_weight > 0:
+        print("mlp_baseline: error: --relative-weight with --model mlp adds world-frame inputs; with --frame block "
+              "the MLP's inputs are already relative to the block (leave it out)", file=sys.stderr)
         return 2
     seeds = parse_seed_range(args.seeds)
     torch.manual_seed(0)

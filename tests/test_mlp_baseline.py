@@ -109,6 +109,8 @@ def test_bad_takeover_arguments_are_one_line(tmp_path, capsys):
     assert "none.hdf5: no such file" in capsys.readouterr().err
     assert mb.main(["--frame", "block", "--targets", "absolute"]) == 2
     assert "--frame block puts the targets in the block's frame" in capsys.readouterr().err
+    assert mb.main(["--frame", "block", "--relative-weight", "1"]) == 2
+    assert "with --frame block the MLP's inputs are already relative to the block" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         mb.main(["--targets", "polar"])
     assert e.value.code == 2 and "invalid choice: 'polar'" in capsys.readouterr().err
@@ -142,3 +144,21 @@ def test_the_block_frame_lookup_carries_the_targets_over_with_the_block():
                            stats, True)
     plain.reset()
     assert np.allclose(plain.act(observation_from_state(np.r_[q0, p1, pusher])), pusher + [10.0, 0.0])
+
+
+def test_the_block_frame_mlp_trains_on_the_framed_inputs_and_plans_in_the_world():
+    from policy.pushl.task import observation_from_state
+
+    X, Y, _ = mb.windows(ROOT / "fixtures/demos/pushl_expert_plan_starts_1223_15.hdf5", "absolute")
+    Fx, Fy, _ = mb.framed_windows(X[:500], Y[:500].reshape(-1, mb.K, 2))
+    mx, sx, my, sy = Fx.mean(0), Fx.std(0) + 1e-6, Fy.mean(0), Fy.std(0) + 1e-6
+    torch.manual_seed(0)
+    net, steps = mb.train_mlp(torch.as_tensor((Fx - mx) / sx, dtype=torch.float32),
+                              torch.as_tensor((Fy - my) / sy, dtype=torch.float32), 0.02)
+    assert steps > 0 and net[0].in_features == 65
+    pol = mb.make_policy(net, (mx, sx, my, sy), True, "block")
+    pol.reset()
+    s = observation_from_state(np.r_[200.0, 200.0, 0.3, 350.0, 330.0, -1.0, 180.0, 190.0])
+    first = pol.act(s)
+    # the plan comes back in the world, near the block it pushes (not near the frame's origin)
+    assert first.shape == (2,) and np.linalg.norm(first - s[28:30]) < 150.0
