@@ -269,7 +269,7 @@ class PolicyConfig:
             leave the model. A push is then one pattern wherever the block lies. Measured
             beside the world frame (session 16, 200 demonstrations, seeds 5000-5049, no
             successes either way): ``ours`` 0.350 / 0.331 against 0.270 / 0.274 at steps
-            8000 / 10000; the plain MLP 0.421 against 0.230. Needs the Push-L layout
+            8000 / 10000; the plain MLP 0.35-0.43 against 0.22-0.28. Needs the Push-L layout
             (``state_dim`` 30, pusher at 28) and ``obs_global_cond``.
     """
 

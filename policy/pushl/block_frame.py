@@ -6,7 +6,7 @@ place and angle of the block; seen from the block, a push is one pattern whereve
 block lies. Session 16 (seeds 5000-5049, 200 demonstrations; `benchmarks/policy_levers.md`):
 a nearest-neighbour lookup that carries the retrieved targets over in this frame instead
 of as offsets from the pusher scores 0.555-0.601 (5-8/50) against 0.492-0.495 (5-6/50);
-the plain MLP with inputs and targets in this frame 0.421 against 0.230; the state
+the plain MLP with inputs and targets in this frame 0.35-0.43 against 0.22-0.28; the state
 diffusion policy (``PolicyConfig.frame = "block"``) 0.350 / 0.331 against 0.270 / 0.274.
 
 Conventions (sim units, radians; layout of :mod:`policy.pushl.task`: state = 2 blocks x 7
