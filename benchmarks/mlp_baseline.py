@@ -117,11 +117,10 @@ def framed_windows(X: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray
     (:mod:`policy.pushl.block_frame`): inputs (N, 60) (s_{t-1}, s_t) and absolute targets
     (N, K, 2), sim units -> (inputs (N, 65): both states in the frame, then the frame's
     features; targets (N, 2 K) in the frame; the frame's block (N,))."""
-    from policy.pushl.block_frame import pusher_frame, window_to_frame
+    from policy.pushl.block_frame import window_to_frame
 
     S = torch.as_tensor(np.asarray(X, dtype=np.float64).reshape(-1, 2, 30))
-    Sf, Af, feats, _ = window_to_frame(S, torch.as_tensor(np.asarray(A, dtype=np.float64)))
-    j = pusher_frame(S[:, -1])[0]
+    Sf, Af, feats, _, j = window_to_frame(S, torch.as_tensor(np.asarray(A, dtype=np.float64)))
     return (torch.cat([Sf.flatten(1), feats], 1).numpy(), Af.flatten(1).numpy(), j.numpy())
 
 

@@ -73,11 +73,11 @@ def test_moving_the_whole_scene_rigidly_changes_only_the_frame_features():
     R = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
     moved = torch.as_tensor((s.numpy().reshape(15, 2) @ R.T + shift).reshape(30))
     win = torch.stack([s, s])[None]
-    a, _, fa, _ = window_to_frame(win, torch.zeros(1, 3, 2))
-    b, _, fb, _ = window_to_frame(torch.stack([moved, moved])[None], torch.zeros(1, 3, 2))
+    a, _, fa, _, ja = window_to_frame(win, torch.zeros(1, 3, 2))
+    b, _, fb, _, jb = window_to_frame(torch.stack([moved, moved])[None], torch.zeros(1, 3, 2))
     assert torch.allclose(a, b, atol=1e-7)  # the same push, wherever the scene lies
     assert not torch.allclose(fa, fb) and abs(float(fb[0, 2]) - math.cos(_wrap(p0[2] + phi))) < 1e-9
-    assert fa.shape == (1, 5) and float(fa[0, 4]) == -1.0  # L0's frame
+    assert fa.shape == (1, 5) and float(fa[0, 4]) == -1.0 and ja.tolist() == jb.tolist() == [0]  # L0's frame
 
 
 def test_a_block_frame_model_needs_the_frame_and_returns_world_actions():

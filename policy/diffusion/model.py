@@ -228,7 +228,7 @@ class DiffusionPolicyModel(nn.Module):
             return self.readout_actions(out, state_norm, action_norm, readout)
         from policy.pushl.block_frame import from_frame_points, window_to_frame
 
-        obs_f, _, feats, pose = window_to_frame(obs_raw)
+        obs_f, _, feats, pose, _ = window_to_frame(obs_raw)
         out = self.plan(state_norm.normalize(obs_f), generator, frame=feats, **kw)
         acts = self.readout_actions(out, state_norm, action_norm, readout)
         return from_frame_points(acts.double(), pose.double()).to(acts.dtype)

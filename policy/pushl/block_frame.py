@@ -118,13 +118,13 @@ def frame_features(j: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
 
 
 def window_to_frame(states: torch.Tensor, actions: torch.Tensor | None = None, current: int = -1
-                    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor, torch.Tensor]:
+                    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor, torch.Tensor, torch.Tensor]:
     """World windows -> the frame of each window's step ``current``.
 
     ``states`` (B, T, 30) and ``actions`` (B, T', 2) or None, sim units. Returns (states in
     the frame, actions in the frame or None, :func:`frame_features` (B, 5), the frame's pose
-    (B, 3), for :func:`from_frame_points`)."""
+    (B, 3), for :func:`from_frame_points`, and the frame's block index (B,))."""
     j, pose = pusher_frame(states[:, current])
     s = states_to_frame(states, j, pose)
     a = None if actions is None else to_frame_points(actions.double(), pose.double()).to(actions.dtype)
-    return s, a, frame_features(j, pose).to(states.dtype), pose
+    return s, a, frame_features(j, pose).to(states.dtype), pose, j
