@@ -2,7 +2,7 @@
 
     python benchmarks/mlp_baseline.py --demos fixtures/demos/pushl_expert_200.hdf5
         [--model mlp|nn] [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
-        [--windows all|plan-starts] [--targets offset|absolute] [--workers 2]
+        [--windows all|plan-starts] [--targets offset|absolute] [--frame world|block] [--tabu M] [--workers 2]
         [--takeover-demos F [--takeover-demos F2 ...] [--takeover-fraction 0.9] [--takeover-limit 85]] [--json]
 
 An MLP (3 x 512, SiLU) maps the last two observations (s_{t-1}, s_t: 30 numbers each,
@@ -22,6 +22,9 @@ targets are a function of the state. The held-out errors are reported on both wi
 ``--takeover-demos`` also runs the takeover check of ``benchmarks/policy_handover.py``
 (replay the first fraction of each demonstration, let the learner finish) with the trained
 model; on the training file itself it measures whether the fit finishes what it was shown.
+``--tabu M`` (lookup only) skips a training window retrieved by one of the last M lookups,
+so a state the lookup comes back to cannot repeat for ever (``episodes_stalled`` counts the
+failed episodes that ended with the blocks static, :attr:`EpisodeResult.stalled`).
 
 The closed-loop wrapper plans every 4 steps from the last two observations, as in training.
 Until session 11 it returned 4 targets per call, so the loop called it every 4 steps and
@@ -38,6 +41,7 @@ import argparse
 import json
 import sys
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -83,17 +87,33 @@ class MLPPolicy:
 
     uses_env = False
 
-    def __init__(self, net, stats, offset: bool = True) -> None:
+    def __init__(self, net, stats, offset: bool = True, tabu: int = 0) -> None:
         self.net, self.stats, self.prev, self.queue = net, stats, None, []
         self.offset = offset  # targets are offsets from the current pusher (else absolute)
+        if tabu and not isinstance(net, NearestNeighbour):
+            raise ValueError("tabu: only the lookup (NearestNeighbour) retrieves training windows")
+        self.recent: deque[int] = deque(maxlen=max(int(tabu), 1))
+        self.tabu = int(tabu)
 
     def reset(self) -> None:
         self.prev, self.queue = None, []
+        self.recent.clear()
 
     def prime(self, observations) -> None:
         """A takeover: the observations seen before the current one (k, 30), oldest first."""
         self.queue = []
+        self.recent.clear()
         self.prev = np.asarray(observations[-1], dtype=np.float64) if len(observations) else None
+
+    def _nearest(self, x: torch.Tensor) -> int:
+        """The lookup's training window for the normalised window ``x`` (1, 60). With ``tabu``
+        = M > 0, a window retrieved by one of the last M lookups is skipped for the next
+        nearest: a memoryless deterministic lookup that comes back to a state retrieves the
+        same window and repeats itself for ever (session 17: 23 of its 45 failures on seeds
+        5000-5049 ended in such a cycle, 25 with the blocks static)."""
+        i = int(self.net.index(x, exclude=set(self.recent) if self.tabu else frozenset())[0])
+        self.recent.append(i)
+        return i
 
     def act(self, obs, env=None):
         o = np.asarray(obs, dtype=np.float64)
@@ -107,8 +127,11 @@ class MLPPolicy:
         """K targets (K, 2), sim units, from the window (s_{t-1}, s_t)."""
         mx, sx, my, sy = self.stats
         x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
-        with torch.no_grad():
-            y = np.asarray(self.net(x))[0] * sy + my
+        if self.tabu:
+            y = np.asarray(self.net.y[self._nearest(x)]) * sy + my
+        else:
+            with torch.no_grad():
+                y = np.asarray(self.net(x))[0] * sy + my
         return y.reshape(K, 2) + (o[28:30] if self.offset else 0.0)
 
 
@@ -134,8 +157,8 @@ class BlockFramePolicy(MLPPolicy):
     neighbour's block to the same block now: the same push against the block, wherever the
     block lies (the default carries them over as offsets from the pusher)."""
 
-    def __init__(self, net, stats, lookup=None) -> None:
-        super().__init__(net, stats, offset=False)
+    def __init__(self, net, stats, lookup=None, tabu: int = 0) -> None:
+        super().__init__(net, stats, offset=False, tabu=tabu)
         self.lookup = lookup
 
     def _plan(self, prev: np.ndarray, o: np.ndarray) -> np.ndarray:
@@ -150,7 +173,7 @@ class BlockFramePolicy(MLPPolicy):
                 y = np.asarray(self.net(x))[0] * sy + my
             pose = pusher_frame(torch.as_tensor(o[None]))[1]
         else:
-            i = int(self.net.index(torch.as_tensor((window - mx) / sx, dtype=torch.float32))[0])
+            i = self._nearest(torch.as_tensor((window - mx) / sx, dtype=torch.float32))
             y, j = self.lookup[0][i], int(self.lookup[1][i])
             pose = block_poses(torch.as_tensor(o[None]))[:, j]
         return from_frame_points(torch.as_tensor(y.reshape(1, K, 2)), pose)[0].numpy()
@@ -191,9 +214,15 @@ class NearestNeighbour:
         f[:, 60:] *= self.w
         return f.numpy()
 
-    def index(self, x) -> np.ndarray:
-        """The nearest training window of each normalised input (B, 60): indices (B,)."""
-        return self.tree.query(self._features(x), k=1)[1]
+    def index(self, x, exclude: frozenset[int] | set[int] = frozenset()) -> np.ndarray:
+        """The nearest training window of each normalised input (B, 60): indices (B,); with
+        ``exclude`` (training indices), the nearest one not among them."""
+        f = self._features(x)
+        if not exclude:
+            return self.tree.query(f, k=1)[1]
+        k = min(len(exclude) + 1, self.tree.n)
+        idx = self.tree.query(f, k=k)[1].reshape(len(f), k)
+        return np.array([next((int(i) for i in row if int(i) not in exclude), int(row[0])) for row in idx])
 
     def __call__(self, x):
         return self.y[self.index(x)]
@@ -269,10 +298,13 @@ def train_mlp(xt, yt, minutes: float, relative: tuple | None = None):
     return net, steps
 
 
-def make_policy(net, stats, offset: bool = True, frame: str = "world", lookup=None) -> MLPPolicy:
+def make_policy(net, stats, offset: bool = True, frame: str = "world", lookup=None, tabu: int = 0) -> MLPPolicy:
     """The closed-loop wrapper of a trained net or lookup: :class:`MLPPolicy` in the world
-    frame, :class:`BlockFramePolicy` with ``frame = "block"``."""
-    return BlockFramePolicy(net, stats, lookup) if frame == "block" else MLPPolicy(net, stats, offset)
+    frame, :class:`BlockFramePolicy` with ``frame = "block"``; ``tabu`` (lookup only): see
+    :meth:`MLPPolicy._nearest`."""
+    if frame == "block":
+        return BlockFramePolicy(net, stats, lookup, tabu)
+    return MLPPolicy(net, stats, offset, tabu)
 
 
 def _episode(args):
@@ -282,7 +314,8 @@ def _episode(args):
 
     torch.set_num_threads(1)
     r = run_episode(make_policy(*state), seed=seed, max_steps=500)
-    return {"seed": seed, "success": r.success, "score": r.max_reward, "left_arena": r.block_left_arena}
+    return {"seed": seed, "success": r.success, "score": r.max_reward, "left_arena": r.block_left_arena,
+            "stalled": r.stalled}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -310,6 +343,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="block: the MLP's inputs and targets are in the frame of the block nearest the pusher, and "
                          "the lookup carries its neighbour's targets over in the frame of the neighbour's block "
                          "(default world: as offsets from the pusher, or absolute with --targets absolute)")
+    ap.add_argument("--tabu", type=int, default=0, metavar="M",
+                    help="nn: a training window retrieved by one of the last M lookups is skipped for the next "
+                         "nearest, so that a state the lookup comes back to does not repeat for ever (default 0: "
+                         "off; session 17: 8-16)")
     ap.add_argument("--takeover-demos", type=Path, action="append", default=[],
                     help="also run takeovers (benchmarks/policy_handover.py) from these demonstrations; repeatable")
     ap.add_argument("--takeover-fraction", type=float, default=0.9, help="takeover point, fraction of each (0.9)")
@@ -322,6 +359,10 @@ def main(argv: list[str] | None = None) -> int:
     if not (np.isfinite(args.relative_weight) and args.relative_weight >= 0):
         print(f"mlp_baseline: error: --relative-weight = {args.relative_weight}: expected a number >= 0",
               file=sys.stderr)
+        return 2
+    if args.tabu < 0 or (args.tabu and args.model != "nn"):
+        print(f"mlp_baseline: error: --tabu = {args.tabu}: expected an integer >= 0, with --model nn (the MLP "
+              "retrieves no training windows)", file=sys.stderr)
         return 2
     if not 0.0 <= args.takeover_fraction < 1.0 or args.takeover_limit < 1:
         print("mlp_baseline: error: --takeover-fraction must lie in [0, 1) and --takeover-limit be >= 1",
@@ -373,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         net = NearestNeighbour(xt, yt, args.relative_weight, (mx, sx))
     else:
         net, steps = train_mlp(xt, yt, args.minutes, ((mx, sx), xt) if args.relative_weight > 0 else None)
-    state = (net, (mx, sx, my, sy), offset, args.frame, lookup)
+    state = (net, (mx, sx, my, sy), offset, args.frame, lookup, args.tabu)
 
     def first_err(Xa, Ya):
         """Median first-target error (sim units) at world windows Xa against their targets Ya
@@ -425,6 +466,7 @@ def main(argv: list[str] | None = None) -> int:
         "model": args.model,
         "relative_weight": args.relative_weight,
         "frame": args.frame,
+        "tabu": args.tabu,
         "train_minutes": args.minutes if args.model == "mlp" else 0.0,
         "train_steps": steps,
         "first_target_error_train": first_err(X, Y),
@@ -434,6 +476,7 @@ def main(argv: list[str] | None = None) -> int:
         "success_rate": float(np.mean([r["success"] for r in res])),
         "mean_score": float(np.mean([r["score"] for r in res])),
         "episodes_block_left_arena": int(sum(r["left_arena"] for r in res)),
+        "episodes_stalled": int(sum(r["stalled"] for r in res)),
         "takeover": takeover,
     }
     print(json.dumps(out, indent=1) if args.json else

@@ -1,7 +1,7 @@
 """Diagnostic: does on-policy expert data (DAgger) make a plain MLP solve Push-L closed loop?
 
     python benchmarks/mlp_dagger.py --demos runs/demos_ps/ps_200.hdf5 --out runs/mlp_dagger
-        [--model mlp|nn] [--relative-weight 0] [--frame world|block] [--continuation 4] [--rounds 3] [--minutes 10] [--round-minutes 6] [--collect-seeds 6000-6039]
+        [--model mlp|nn] [--relative-weight 0] [--frame world|block] [--continuation 4] [--tabu 0] [--rounds 3] [--minutes 10] [--round-minutes 6] [--collect-seeds 6000-6039]
         [--collect-steps 300] [--extra-fraction 0.5] [--seeds 5000-5049] [--json]
 
 The learner is ``benchmarks/mlp_baseline.py``'s MLP (3 x 512, (s_{t-1}, s_t) -> the next 4
@@ -85,21 +85,22 @@ def block_carry(X, Y, XE, YE) -> tuple[np.ndarray, np.ndarray]:
     return Fy, Fj
 
 
-def closed_loop(net, stats, seeds, frame: str = "world", carry=None) -> dict:
+def closed_loop(net, stats, seeds, frame: str = "world", carry=None, tabu: int = 0) -> dict:
     from tqdm import tqdm
 
     from policy.pushl.evaluate import run_episode
 
-    res = [run_episode(make_policy(net, stats, True, frame, carry), seed=s, max_steps=500)
+    res = [run_episode(make_policy(net, stats, True, frame, carry, tabu), seed=s, max_steps=500)
            for s in tqdm(seeds, desc="closed loop", unit="ep", dynamic_ncols=True)]
     return {"success_rate": float(np.mean([r.success for r in res])),
             "successes": int(sum(r.success for r in res)),
             "mean_score": float(np.mean([r.max_reward for r in res])),
-            "episodes_block_left_arena": int(sum(r.block_left_arena for r in res))}
+            "episodes_block_left_arena": int(sum(r.block_left_arena for r in res)),
+            "episodes_stalled": int(sum(r.stalled for r in res))}
 
 
-def collect(net, stats, seeds, max_steps: int, frame: str = "world", carry=None, continuation: int = K
-            ) -> tuple[np.ndarray, np.ndarray, dict]:
+def collect(net, stats, seeds, max_steps: int, frame: str = "world", carry=None, continuation: int = K,
+            tabu: int = 0) -> tuple[np.ndarray, np.ndarray, dict]:
     """Roll the learner out on ``seeds``; at every 4th step the expert continues from the
     exact state for ``continuation`` targets (a multiple of 4), and every 4th state of that
     continuation becomes an entry with its next 4 targets (the first is the learner's own
@@ -114,7 +115,7 @@ def collect(net, stats, seeds, max_steps: int, frame: str = "world", carry=None,
     from policy.pushl.task import reset_state
 
     check_training_seeds(seeds)
-    lab = Labeller(make_policy(net, stats, True, frame, carry), load_expert("expert", 4), T_s=2, T_a=K,
+    lab = Labeller(make_policy(net, stats, True, frame, carry, tabu), load_expert("expert", 4), T_s=2, T_a=K,
                    T_p=continuation + 1)
     X, Y, secs, succ, n_labels = [], [], 0.0, 0, 0
     for s in tqdm(seeds, desc="collect", unit="ep", dynamic_ncols=True):
@@ -163,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--continuation", type=int, default=K,
                     help="expert targets per label, a multiple of 4 (default 4: one entry per label); more adds "
                          "every 4th state of the expert's continuation as an entry too")
+    ap.add_argument("--tabu", type=int, default=0, metavar="M",
+                    help="nn: skip a training window retrieved by one of the last M lookups (mlp_baseline.py --tabu; "
+                         "default 0: off), in the rollouts and the closed loop")
     ap.add_argument("--rounds", type=int, default=3, help="DAgger rounds after the behaviour-cloning round 0 (3)")
     ap.add_argument("--minutes", type=float, default=10.0, help="round 0's training minutes (10)")
     ap.add_argument("--round-minutes", type=float, default=6.0, help="fine-tuning minutes per round (6)")
@@ -183,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         ("--relative-weight", args.relative_weight, args.relative_weight == 0 or args.model == "nn",
          "0 with --model mlp (the metric weight of the lookup, --model nn)"),
         ("--frame", args.frame, args.frame == "world" or args.model == "nn", "world with --model mlp"),
+        ("--tabu", args.tabu, args.tabu >= 0 and (args.tabu == 0 or args.model == "nn"),
+         "an integer >= 0, and 0 with --model mlp"),
         ("--continuation", args.continuation, args.continuation >= K and args.continuation % K == 0,
          f"a multiple of {K} >= {K}"),
     ) if not ok]
@@ -213,12 +219,13 @@ def main(argv: list[str] | None = None) -> int:
     rows_path = args.out / "rounds.jsonl"
     rows = [json.loads(line) for line in rows_path.read_text().splitlines()] if rows_path.is_file() else []
     nn = args.model == "nn"
-    flags = (args.model, args.relative_weight if nn else None, args.frame, args.continuation)
+    flags = (args.model, args.relative_weight if nn else None, args.frame, args.continuation, args.tabu)
     if rows and (rows[0].get("model", "mlp"), rows[0].get("relative_weight"), rows[0].get("frame", "world"),
-                 rows[0].get("continuation", K)) != flags:
+                 rows[0].get("continuation", K), rows[0].get("tabu", 0)) != flags:
         print(f"mlp_dagger: error: {rows_path} holds rounds of --model {rows[0].get('model', 'mlp')} "
               f"(relative weight {rows[0].get('relative_weight')}, frame {rows[0].get('frame', 'world')}, "
-              f"continuation {rows[0].get('continuation', K)}), not of these flags: use another --out", file=sys.stderr)
+              f"continuation {rows[0].get('continuation', K)}, tabu {rows[0].get('tabu', 0)}), not of these flags: "
+              "use another --out", file=sys.stderr)
         return 2
     carry = None
     net, XE, YE = make_net(), np.zeros((0, 60)), np.zeros((0, 2 * K))
@@ -234,11 +241,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mlp_dagger: continuing after round {rows[-1]['round']} ({len(XE)} labels)", file=sys.stderr)
     for k in range(len(rows), args.rounds + 1):
         row: dict = {"round": k, "model": args.model, "relative_weight": args.relative_weight if nn else None,
-                     "frame": args.frame, "continuation": args.continuation, "demos": str(args.demos),
+                     "frame": args.frame, "continuation": args.continuation, "tabu": args.tabu,
+                     "demos": str(args.demos),
                      "demo_windows": len(X)}
         if k > 0:
             cs = seed_block(args.collect_seeds, k)
-            xk, yk, counts = collect(net, stats, cs, args.collect_steps, args.frame, carry, args.continuation)
+            xk, yk, counts = collect(net, stats, cs, args.collect_steps, args.frame, carry, args.continuation,
+                                     args.tabu)
             XE, YE = np.concatenate([XE, xk]), np.concatenate([YE, yk])
             row.update({"collect_seeds": f"{cs[0]}-{cs[-1]}", **counts, "labels_total": len(XE)})
         if nn:
@@ -252,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
             row["train_steps"] = fit(net, xt, yt, args.round_minutes, xe, ye, args.extra_fraction,
                                      desc=f"round {k} fine-tune")
             row["train_minutes"] = args.round_minutes
-        row.update({"seeds": args.seeds, **closed_loop(net, stats, seeds, args.frame, carry)})
+        row.update({"seeds": args.seeds, **closed_loop(net, stats, seeds, args.frame, carry, args.tabu)})
         save_round(args.out, k, None if nn else net, stats, XE, YE)
         rows.append(row)
         report(rows_path, row, len(seeds), len(XE), args.json)

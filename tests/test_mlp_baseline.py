@@ -111,6 +111,10 @@ def test_bad_takeover_arguments_are_one_line(tmp_path, capsys):
     assert "--frame block puts the targets in the block's frame" in capsys.readouterr().err
     assert mb.main(["--frame", "block", "--relative-weight", "1"]) == 2
     assert "with --frame block the MLP's inputs are already relative to the block" in capsys.readouterr().err
+    assert mb.main(["--tabu", "8"]) == 2  # the MLP retrieves nothing
+    assert "--tabu = 8: expected an integer >= 0, with --model nn" in capsys.readouterr().err
+    assert mb.main(["--model", "nn", "--tabu", "-1"]) == 2
+    assert "--tabu = -1: expected an integer >= 0" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         mb.main(["--targets", "polar"])
     assert e.value.code == 2 and "invalid choice: 'polar'" in capsys.readouterr().err
@@ -162,3 +166,37 @@ def test_the_block_frame_mlp_trains_on_the_framed_inputs_and_plans_in_the_world(
     first = pol.act(s)
     # the plan comes back in the world, near the block it pushes (not near the frame's origin)
     assert first.shape == (2,) and np.linalg.norm(first - s[28:30]) < 150.0
+
+
+def test_the_lookup_index_skips_excluded_windows_for_the_next_nearest():
+    xt = torch.tensor([[0.0] * 60, [1.0] * 60, [3.0] * 60])
+    nn = mb.NearestNeighbour(xt, torch.arange(3.0)[:, None].repeat(1, 2 * mb.K))
+    q = torch.full((2, 60), 0.2)
+    assert nn.index(q).tolist() == [0, 0]
+    assert nn.index(q, exclude={0}).tolist() == [1, 1]
+    assert nn.index(q, exclude={0, 1}).tolist() == [2, 2]
+    assert nn.index(q, exclude={0, 1, 2}).tolist() == [0, 0]  # all excluded: the nearest after all
+
+
+def test_the_tabu_list_breaks_a_lookup_that_comes_back_to_the_same_state():
+    # one observation repeated for ever (a stalled episode): without the tabu list the
+    # lookup retrieves the same window at every plan; with M = 2 it cycles through the three
+    # nearest, and a reset forgets the list
+    xt = torch.tensor([[0.0] * 60, [1.0] * 60, [2.0] * 60, [9.0] * 60])
+    Y = torch.arange(4.0)[:, None].repeat(1, 2 * mb.K)  # window i's targets: offsets of i units
+    nn = mb.NearestNeighbour(xt, Y)
+    stats = (np.zeros(60), np.ones(60), np.zeros(2 * mb.K), np.ones(2 * mb.K))
+    obs = np.zeros(30)
+
+    def plans(pol, n):
+        pol.reset()
+        return [float(pol.act(obs)[0]) for _ in range(4 * n)][:: mb.K]
+
+    assert plans(mb.make_policy(nn, stats), 4) == [0.0, 0.0, 0.0, 0.0]
+    tabu = mb.make_policy(nn, stats, tabu=2)
+    assert plans(tabu, 5) == [0.0, 1.0, 2.0, 0.0, 1.0]
+    assert plans(tabu, 1) == [0.0]  # reset cleared the list
+    import pytest
+
+    with pytest.raises(ValueError, match="only the lookup"):
+        mb.make_policy(Recorder(), stats, tabu=2)

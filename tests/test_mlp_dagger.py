@@ -30,6 +30,8 @@ def test_round_k_shifts_the_seed_range_by_its_size():
     (["--relative-weight", "2"], "--relative-weight = 2.0: expected 0 with --model mlp"),
     (["--continuation", "6"], "--continuation = 6: expected a multiple of 4 >= 4"),
     (["--continuation", "0"], "--continuation = 0: expected a multiple of 4 >= 4"),
+    (["--tabu", "-1", "--model", "nn"], "--tabu = -1: expected an integer >= 0, and 0 with --model mlp"),
+    (["--tabu", "8"], "--tabu = 8: expected an integer >= 0, and 0 with --model mlp"),
     (["--demos", "no/such.hdf5"], "demonstrations no/such.hdf5: no such file"),
     (["--collect-seeds", "99980-99999", "--rounds", "2"], "100000"),  # round 2 would reach the test seeds
 ])
@@ -47,13 +49,17 @@ def test_a_rerun_with_another_learner_is_refused_before_any_work(tmp_path, capsy
     out.mkdir()
     (out / "rounds.jsonl").write_text(json.dumps({"round": 0, "model": "nn", "relative_weight": 2.0}) + "\n")
     assert md.main(["--demos", str(DEMOS), "--out", str(out), "--model", "nn", "--relative-weight", "1"]) == 2
-    assert "holds rounds of --model nn (relative weight 2.0, frame world, continuation 4)" in capsys.readouterr().err
+    assert "holds rounds of --model nn (relative weight 2.0, frame world, continuation 4, tabu 0)" in capsys.readouterr().err
     assert md.main(["--demos", str(DEMOS), "--out", str(out)]) == 2  # the MLP
     assert "use another --out" in capsys.readouterr().err
     # the same lookup, carried over in another frame
     assert md.main(["--demos", str(DEMOS), "--out", str(out), "--model", "nn", "--relative-weight", "2",
                     "--frame", "block"]) == 2
-    assert "frame world, continuation 4), not of these flags" in capsys.readouterr().err
+    assert "frame world, continuation 4, tabu 0), not of these flags" in capsys.readouterr().err
+    # the same lookup with its tabu list on
+    assert md.main(["--demos", str(DEMOS), "--out", str(out), "--model", "nn", "--relative-weight", "2",
+                    "--tabu", "8"]) == 2
+    assert "tabu 0), not of these flags" in capsys.readouterr().err
     assert md.main(["--demos", str(DEMOS), "--out", str(tmp_path / "o2"), "--frame", "block"]) == 2
     assert "--frame = 'block': expected world with --model mlp" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["rounds.jsonl"]

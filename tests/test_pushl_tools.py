@@ -60,6 +60,29 @@ def test_evaluate_keys() -> None:
     assert res["episodes_block_left_arena"] == 0
 
 
+def test_an_episode_that_ends_with_the_blocks_static_is_flagged_stalled() -> None:
+    from policy.pushl.evaluate import STALL_STEPS
+
+    # holding the pusher away from the blocks: nothing moves for 150 steps -> stalled
+    s0 = [150.0, 150.0, 0.0, 360.0, 360.0, 0.0, 60.0, 450.0]
+    res = evaluate_policy(Hold(), init_states=[s0], max_steps=STALL_STEPS + 50)
+    assert res["per_episode"][0]["stalled"] and res["episodes_stalled"] == 1
+
+    class Sweep:  # pushes L0 along u for the whole episode: the blocks move, not stalled
+        def reset(self) -> None:
+            pass
+
+        def act(self, obs, env):
+            return np.array([obs[28] + 20.0, 165.0])
+
+    r = run_episode(Sweep(), PushLEnv(), init_state=[150.0, 150.0, 0.0, 360.0, 380.0, 0.0, 80.0, 165.0],
+                    max_steps=STALL_STEPS + 20)
+    assert np.ptp(r.states[-STALL_STEPS:, 0]) > 5.0 and not r.stalled
+    # too short to tell, and a success is never a stall
+    assert not run_episode(Hold(), init_state=s0, max_steps=STALL_STEPS - 1).stalled
+    assert not run_episode(Hold(), init_state=GOAL_STATE, max_steps=STALL_STEPS + 50).stalled
+
+
 def test_block_squeezed_through_a_wall_is_flagged() -> None:
     class Down:
         def reset(self) -> None:

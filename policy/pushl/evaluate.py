@@ -28,6 +28,9 @@ from s2r.core.errors import S2RError
 #: The seed's test seeds.
 TEST_SEEDS: tuple[int, ...] = tuple(range(100000, 100050))
 DEFAULT_MAX_STEPS = 500
+#: :attr:`EpisodeResult.stalled`: the last this many steps of a failed episode, and the most
+#: (sim units) that any block's position may spread over them for the episode to count as stalled.
+STALL_STEPS, STALL_SPREAD = 100, 1.0
 
 
 def refuse_test_seeds(seeds, use: str, instead: str) -> list[int]:
@@ -69,6 +72,18 @@ class EpisodeResult:
         can be squeezed through it (seed physics); such a block cannot come back."""
         return bool(left_arena(self.observations).any())
 
+    @property
+    def stalled(self) -> bool:
+        """True if the episode failed with the blocks static at its end: over the last
+        :data:`STALL_STEPS` steps no block's position (u or v) spread by :data:`STALL_SPREAD`
+        sim units or more. A memoryless deterministic policy that revisits a state repeats
+        itself: its episode ends in a fixed point or a limit cycle of the pusher (session 17:
+        25 of the block-frame lookup's 45 failures on seeds 5000-5049)."""
+        if self.success or len(self.states) <= STALL_STEPS:
+            return False
+        tail = np.asarray(self.states, dtype=float)[-STALL_STEPS:, [0, 1, 3, 4]]
+        return bool(np.ptp(tail, axis=0).max() < STALL_SPREAD)
+
     def summary(self) -> dict[str, Any]:
         return {
             "seed": self.seed,
@@ -78,6 +93,7 @@ class EpisodeResult:
             "max_reward": self.max_reward,
             "final_coverage": self.final_coverage,
             "block_left_arena": self.block_left_arena,
+            "stalled": self.stalled,
         }
 
 
@@ -225,7 +241,8 @@ def evaluate_policy(
     Returns the statistics of :func:`policy.pushl.task.summarize_episodes` (``episodes``,
     ``successes``, ``success_rate``, ``mean_score``, ``mean_steps``, ``mean_steps_success``),
     ``max_steps``, ``episodes_block_left_arena`` (episodes in which a block was squeezed through a wall:
-    see :attr:`EpisodeResult.block_left_arena`) and ``per_episode`` (list of :meth:`EpisodeResult.summary`).
+    see :attr:`EpisodeResult.block_left_arena`), ``episodes_stalled`` (failed episodes that ended with the
+    blocks static: :attr:`EpisodeResult.stalled`) and ``per_episode`` (list of :meth:`EpisodeResult.summary`).
     """
     env = PushLEnv()
     jobs: list[tuple[int | None, Any]]
@@ -249,5 +266,6 @@ def evaluate_policy(
     return summarize_episodes(per_episode) | {
         "max_steps": max_steps,
         "episodes_block_left_arena": sum(r.block_left_arena for r in results),
+        "episodes_stalled": sum(r.stalled for r in results),
         "per_episode": per_episode,
     }
