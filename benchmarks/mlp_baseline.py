@@ -127,7 +127,7 @@ class MLPPolicy:
         """K targets (K, 2), sim units, from the window (s_{t-1}, s_t)."""
         mx, sx, my, sy = self.stats
         x = torch.as_tensor(((np.concatenate([prev, o]) - mx) / sx)[None], dtype=torch.float32)
-        if self.tabu:
+        if isinstance(self.net, NearestNeighbour):  # retrieve as the block frame does (tabu list included)
             y = np.asarray(self.net.y[self._nearest(x)]) * sy + my
         else:
             with torch.no_grad():
