@@ -2,7 +2,8 @@
 
     python benchmarks/mlp_baseline.py --demos fixtures/demos/pushl_expert_200.hdf5
         [--model mlp|nn] [--minutes 5] [--seeds 5000-5019] [--heldout fixtures/demos/pushl_expert_heldout_12.hdf5]
-        [--windows all|plan-starts] [--targets offset|absolute] [--frame world|block] [--tabu M] [--workers 2]
+        [--windows all|plan-starts] [--targets offset|absolute] [--frame world|block] [--tabu M] [--noise SIGMA]
+        [--workers 2]
         [--takeover-demos F [--takeover-demos F2 ...] [--takeover-fraction 0.9] [--takeover-limit 85]] [--json]
 
 An MLP (3 x 512, SiLU) maps the last two observations (s_{t-1}, s_t: 30 numbers each,
@@ -25,6 +26,8 @@ model; on the training file itself it measures whether the fit finishes what it 
 ``--tabu M`` (lookup only) skips a training window retrieved by one of the last M lookups,
 so a state the lookup comes back to cannot repeat for ever (``episodes_stalled`` counts the
 failed episodes that ended with the blocks static, :attr:`EpisodeResult.stalled`).
+``--noise SIGMA`` adds N(0, SIGMA^2) to every planned target (sim units; drawn per episode
+from its seed), so that a near miss is not repeated exactly.
 
 The closed-loop wrapper plans every 4 steps from the last two observations, as in training.
 Until session 11 it returned 4 targets per call, so the loop called it every 4 steps and
@@ -87,8 +90,9 @@ class MLPPolicy:
 
     uses_env = False
 
-    def __init__(self, net, stats, offset: bool = True, tabu: int = 0) -> None:
+    def __init__(self, net, stats, offset: bool = True, tabu: int = 0, noise: float = 0.0, seed: int = 0) -> None:
         self.net, self.stats, self.prev, self.queue = net, stats, None, []
+        self.noise, self.rng = float(noise), np.random.default_rng(seed)  # target noise (sim units) and its draws
         self.offset = offset  # targets are offsets from the current pusher (else absolute)
         if tabu and not isinstance(net, NearestNeighbour):
             raise ValueError("tabu: only the lookup (NearestNeighbour) retrieves training windows")
@@ -120,7 +124,10 @@ class MLPPolicy:
         prev = o if self.prev is None else self.prev
         self.prev = o
         if not self.queue:
-            self.queue = list(self._plan(prev, o))
+            plan = self._plan(prev, o)
+            if self.noise > 0:  # N(0, noise^2) on every target, sim units
+                plan = plan + self.rng.normal(0.0, self.noise, size=plan.shape)
+            self.queue = list(plan)
         return self.queue.pop(0)
 
     def _plan(self, prev: np.ndarray, o: np.ndarray) -> np.ndarray:
@@ -157,8 +164,8 @@ class BlockFramePolicy(MLPPolicy):
     neighbour's block to the same block now: the same push against the block, wherever the
     block lies (the default carries them over as offsets from the pusher)."""
 
-    def __init__(self, net, stats, lookup=None, tabu: int = 0) -> None:
-        super().__init__(net, stats, offset=False, tabu=tabu)
+    def __init__(self, net, stats, lookup=None, tabu: int = 0, noise: float = 0.0, seed: int = 0) -> None:
+        super().__init__(net, stats, offset=False, tabu=tabu, noise=noise, seed=seed)
         self.lookup = lookup
 
     def _plan(self, prev: np.ndarray, o: np.ndarray) -> np.ndarray:
@@ -298,13 +305,15 @@ def train_mlp(xt, yt, minutes: float, relative: tuple | None = None):
     return net, steps
 
 
-def make_policy(net, stats, offset: bool = True, frame: str = "world", lookup=None, tabu: int = 0) -> MLPPolicy:
+def make_policy(net, stats, offset: bool = True, frame: str = "world", lookup=None, tabu: int = 0,
+                noise: float = 0.0, seed: int = 0) -> MLPPolicy:
     """The closed-loop wrapper of a trained net or lookup: :class:`MLPPolicy` in the world
     frame, :class:`BlockFramePolicy` with ``frame = "block"``; ``tabu`` (lookup only): see
-    :meth:`MLPPolicy._nearest`."""
+    :meth:`MLPPolicy._nearest`; ``noise``: N(0, noise^2) added to every planned target (sim
+    units), drawn from a generator seeded with ``seed``."""
     if frame == "block":
-        return BlockFramePolicy(net, stats, lookup, tabu)
-    return MLPPolicy(net, stats, offset, tabu)
+        return BlockFramePolicy(net, stats, lookup, tabu, noise, seed)
+    return MLPPolicy(net, stats, offset, tabu, noise, seed)
 
 
 def _episode(args):
@@ -313,7 +322,7 @@ def _episode(args):
     from policy.pushl.evaluate import run_episode
 
     torch.set_num_threads(1)
-    r = run_episode(make_policy(*state), seed=seed, max_steps=500)
+    r = run_episode(make_policy(*state, seed=seed), seed=seed, max_steps=500)
     return {"seed": seed, "success": r.success, "score": r.max_reward, "left_arena": r.block_left_arena,
             "stalled": r.stalled}
 
@@ -347,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="nn: a training window retrieved by one of the last M lookups is skipped for the next "
                          "nearest, so that a state the lookup comes back to does not repeat for ever (default 0: "
                          "off; session 17: 8-16)")
+    ap.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
+                    help="add N(0, SIGMA^2) to every planned target, sim units, drawn per episode from its seed "
+                         "(default 0: deterministic; session 17: 1-3 lifts the --tabu lookup's successes)")
     ap.add_argument("--takeover-demos", type=Path, action="append", default=[],
                     help="also run takeovers (benchmarks/policy_handover.py) from these demonstrations; repeatable")
     ap.add_argument("--takeover-fraction", type=float, default=0.9, help="takeover point, fraction of each (0.9)")
@@ -359,6 +371,9 @@ def main(argv: list[str] | None = None) -> int:
     if not (np.isfinite(args.relative_weight) and args.relative_weight >= 0):
         print(f"mlp_baseline: error: --relative-weight = {args.relative_weight}: expected a number >= 0",
               file=sys.stderr)
+        return 2
+    if not (np.isfinite(args.noise) and args.noise >= 0):
+        print(f"mlp_baseline: error: --noise = {args.noise}: expected a number >= 0 (sim units)", file=sys.stderr)
         return 2
     if args.tabu < 0 or (args.tabu and args.model != "nn"):
         print(f"mlp_baseline: error: --tabu = {args.tabu}: expected an integer >= 0, with --model nn (the MLP "
@@ -414,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         net = NearestNeighbour(xt, yt, args.relative_weight, (mx, sx))
     else:
         net, steps = train_mlp(xt, yt, args.minutes, ((mx, sx), xt) if args.relative_weight > 0 else None)
-    state = (net, (mx, sx, my, sy), offset, args.frame, lookup, args.tabu)
+    state = (net, (mx, sx, my, sy), offset, args.frame, lookup, args.tabu, args.noise)
 
     def first_err(Xa, Ya):
         """Median first-target error (sim units) at world windows Xa against their targets Ya
@@ -467,6 +482,7 @@ def main(argv: list[str] | None = None) -> int:
         "relative_weight": args.relative_weight,
         "frame": args.frame,
         "tabu": args.tabu,
+        "noise": args.noise,
         "train_minutes": args.minutes if args.model == "mlp" else 0.0,
         "train_steps": steps,
         "first_target_error_train": first_err(X, Y),

@@ -115,6 +115,9 @@ def test_bad_takeover_arguments_are_one_line(tmp_path, capsys):
     assert "--tabu = 8: expected an integer >= 0, with --model nn" in capsys.readouterr().err
     assert mb.main(["--model", "nn", "--tabu", "-1"]) == 2
     assert "--tabu = -1: expected an integer >= 0" in capsys.readouterr().err
+    for bad in ("-1", "nan", "inf"):
+        assert mb.main(["--model", "nn", "--noise", bad]) == 2
+        assert f"--noise = {float(bad)}: expected a number >= 0 (sim units)" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         mb.main(["--targets", "polar"])
     assert e.value.code == 2 and "invalid choice: 'polar'" in capsys.readouterr().err
@@ -200,3 +203,20 @@ def test_the_tabu_list_breaks_a_lookup_that_comes_back_to_the_same_state():
 
     with pytest.raises(ValueError, match="only the lookup"):
         mb.make_policy(Recorder(), stats, tabu=2)
+
+
+def test_target_noise_is_drawn_per_plan_from_the_episode_seed():
+    xt = torch.zeros(1, 60)
+    nn = mb.NearestNeighbour(xt, torch.zeros(1, 2 * mb.K))  # every plan: the pusher's own position
+    stats = (np.zeros(60), np.ones(60), np.zeros(2 * mb.K), np.ones(2 * mb.K))
+    obs = np.zeros(30)
+
+    def targets(pol):
+        pol.reset()
+        return np.array([pol.act(obs) for _ in range(4 * 50)])
+
+    assert np.all(targets(mb.make_policy(nn, stats)) == 0.0)
+    a = targets(mb.make_policy(nn, stats, noise=3.0, seed=7))
+    assert np.array_equal(a, targets(mb.make_policy(nn, stats, noise=3.0, seed=7)))  # the seed fixes the draws
+    assert not np.array_equal(a, targets(mb.make_policy(nn, stats, noise=3.0, seed=8)))
+    assert 2.5 < a.std() < 3.5 and abs(a.mean()) < 0.5  # N(0, 3^2) per target and axis, sim units
