@@ -96,8 +96,7 @@ class MLPPolicy:
         self.offset = offset  # targets are offsets from the current pusher (else absolute)
         if tabu and not isinstance(net, NearestNeighbour):
             raise ValueError("tabu: only the lookup (NearestNeighbour) retrieves training windows")
-        self.recent: deque[int] = deque(maxlen=max(int(tabu), 1))
-        self.tabu = int(tabu)
+        self.recent: deque[int] = deque(maxlen=int(tabu))  # the last M retrieved windows (none when M = 0)
 
     def reset(self) -> None:
         self.prev, self.queue = None, []
@@ -115,7 +114,7 @@ class MLPPolicy:
         nearest: a memoryless deterministic lookup that comes back to a state retrieves the
         same window and repeats itself for ever (session 17: 23 of its 45 failures on seeds
         5000-5049 ended in such a cycle, 25 with the blocks static)."""
-        i = int(self.net.index(x, exclude=set(self.recent) if self.tabu else frozenset())[0])
+        i = int(self.net.index(x, exclude=set(self.recent))[0])
         self.recent.append(i)
         return i
 
