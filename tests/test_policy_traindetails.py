@@ -328,7 +328,7 @@ def test_eval_sampler_override_cli(run_dir, capsys):
     args = ["policy", "eval", "--checkpoint", str(run_dir / "last.pt"), "--seeds", "5000", "--max-steps", "4", "--json"]
     assert main(args + ["--sampler", "ddim", "--eta", "0.5", "--inference-steps", "3", "--temperature", "1"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["sampling"] == {"sampler": "ddim", "inference_steps": 3, "temperature": 1.0, "eta": 0.5}
+    assert res["sampling"] == {"sampler": "ddim", "inference_steps": 3, "temperature": 1.0, "eta": 0.5, "candidates": 1}
     assert main(args + ["--sampler", "ddpm", "--denoise-steps", "5"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["sampling"]["sampler"] == "ddpm" and res["sampling"]["inference_steps"] == 5
@@ -336,6 +336,11 @@ def test_eval_sampler_override_cli(run_dir, capsys):
     assert json.loads(capsys.readouterr().out)["sampling"]["sampler"] == "ddim"  # the checkpoint's own
     assert main(args + ["--sampler", "ddpm", "--eta", "0.3"]) == 2
     assert "ddim sampler only" in capsys.readouterr().err
+    assert main(args + ["--candidates", "3"]) == 0  # best-of-3 plans on an ours checkpoint
+    assert json.loads(capsys.readouterr().out)["sampling"]["candidates"] == 3
+    for bad in ("0", "257", "two"):
+        assert main(args + ["--candidates", bad]) == 2  # the flag and its range named, no traceback
+        assert "--candidates must be" in capsys.readouterr().err
 
 
 # ---- select ---------------------------------------------------------------------------------
@@ -392,6 +397,14 @@ def test_select_end_to_end(run_dir, tmp_path, capsys):
         assert out.is_file() and load_checkpoint(out)["step"] == res["best"]["step"]
     assert [r["step"] for r in outs[0]["rows"]] == [2, 4, 6]
     assert outs[0]["rows"] == outs[1]["rows"] and all(r["episodes"] == 1 for r in outs[0]["rows"])
+
+
+def test_select_with_candidates_exports_them(run_dir, tmp_path, capsys):
+    out = tmp_path / "best_c2.pt"
+    assert main(["policy", "select", "--run", str(run_dir), "--seeds", "5000", "--max-steps", "4", "--candidates", "2",
+                 "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["sampling"] == {"candidates": 2}
+    assert load_checkpoint(out)["policy_config"]["diffusion"]["num_candidates"] == 2
 
 
 def test_select_refuses_test_seeds_and_empty_runs(tmp_path, run_dir):

@@ -105,6 +105,14 @@ class DiffusionConfig:
             8 units off already fails the coverage test; the PD pusher lags by several
             units). With sigma >> width the term is the continuous NLL + log2(1 / width)
             (= +7 bits per entry at 2/255). Training only.
+        num_candidates: plans sampled per planning call (one batch); with more than 1 the
+            plan whose predicted block keypoints at the end of the horizon lie nearest the
+            goal (:func:`policy.pushl.goal_distance.goal_distance`) is executed: best-of-N
+            planning with the state model, which only the state variants (ours,
+            ours-no-inv) can do (dp predicts no states). Inference only; 1 = a single
+            sample, the paper's. Session 18 (validation seeds 5000-5099, the block-frame
+            ``ours`` of 30000 steps): 8 candidates at temperature 1 solve 9/100 (scores
+            0.808 / 0.821), one plan 1/100 (0.376 / 0.384); ``benchmarks/policy_levers.md``.
     """
 
     num_train_timesteps: int = 100
@@ -121,6 +129,7 @@ class DiffusionConfig:
     input_perturbation: float = 0.0
     t0_term: str = "gaussian"
     t0_bin_width: float = 2.0 / 255.0
+    num_candidates: int = 1
 
     def validate(self) -> None:
         """Raise :class:`s2r.core.errors.ConfigError` naming the first bad field."""
@@ -143,6 +152,10 @@ class DiffusionConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"diffusion.{name} = {v!r}: expected an integer >= 1")
+        v = self.num_candidates
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= MAX_CANDIDATES:
+            raise ConfigError(f"diffusion.num_candidates = {v!r}: expected an integer in [1, {MAX_CANDIDATES}] "
+                              "(plans sampled per planning call)")
         finite("vlb_weight", 0.0, math.inf, hi_open=True)
         finite("init_noise_temperature", 0.0, math.inf, hi_open=True)
         finite("ddim_eta", 0.0, 1.0)
@@ -150,6 +163,8 @@ class DiffusionConfig:
         finite("t0_bin_width", 0.0, 2.0, lo_open=True)
 
 
+#: most plans one planning call may sample (``DiffusionConfig.num_candidates``)
+MAX_CANDIDATES = 256
 #: training timestep laws (``DiffusionConfig.timestep_sampler``)
 TIMESTEP_SAMPLERS: tuple[str, ...] = ("loss-aware", "uniform", "inference-steps")
 
@@ -170,6 +185,7 @@ def with_sampling(
     num_steps: int | None = None,
     temperature: float | None = None,
     eta: float | None = None,
+    candidates: int | None = None,
 ) -> DiffusionConfig:
     """``cfg`` with the inference settings replaced where given (None keeps the config's);
     the training settings are untouched, so any checkpoint can be sampled differently
@@ -181,6 +197,8 @@ def with_sampling(
         temperature: x_T = temperature * N(0, I) (finite, >= 0).
         eta: DDIM stochasticity in [0, 1]; only with the ddim sampler (DDPM draws from its
             own, learned-range posterior variance).
+        candidates: plans sampled per call, the one nearest the goal executed (>= 1; see
+            :attr:`DiffusionConfig.num_candidates`).
 
     Raises:
         ConfigError: a value out of range, or ``eta`` for the ddpm sampler.
@@ -196,6 +214,8 @@ def with_sampling(
         over["init_noise_temperature"] = float(temperature)
     if eta is not None:
         over["ddim_eta"] = float(eta)
+    if candidates is not None:
+        over["num_candidates"] = candidates
     out = dataclasses.replace(cfg, **over)
     out.validate()
     if eta is not None and eta > 0 and out.sampler != "ddim":
@@ -336,6 +356,16 @@ class PolicyConfig:
                                   f"{self.pusher_index}")
             if not self.obs_global_cond:
                 raise ConfigError("frame = 'block' needs obs_global_cond = True (the frame's pose enters that condition)")
+        if self.diffusion.num_candidates > 1:
+            from policy.pushl.block_frame import KEYPOINT_WIDTH, STATE_WIDTH
+
+            if not self.uses_states:
+                raise ConfigError(f"diffusion.num_candidates = {self.diffusion.num_candidates}: ranking plans needs "
+                                  f"predicted states; variant {self.variant} predicts actions only (use 1)")
+            if self.state_dim != STATE_WIDTH or self.pusher_index != KEYPOINT_WIDTH:
+                raise ConfigError(f"diffusion.num_candidates = {self.diffusion.num_candidates}: plans are ranked by "
+                                  f"the Push-L goal distance, which needs the Push-L layout (state_dim = "
+                                  f"{STATE_WIDTH}, pusher_index = {KEYPOINT_WIDTH})")
         if self.inverse.T_h > self.T_s:
             raise ConfigError(f"T_h = {self.inverse.T_h} must not exceed T_s = {self.T_s}")
         self.diffusion.validate()

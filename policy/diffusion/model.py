@@ -216,22 +216,47 @@ class DiffusionPolicyModel(nn.Module):
     ) -> torch.Tensor:
         """Raw observations (B, T_s, S) in sim units -> T_a raw actions (B, T_a, A), sim units
         (world frame; a block-frame policy turns its observations into the frame of the
-        block nearest the pusher and its actions back).
+        block nearest the pusher and its actions back). With ``diffusion.num_candidates`` =
+        n > 1 each observation's n sampled plans are ranked by :meth:`best_candidates`.
 
         ``readout``: ``"inverse"`` (ours), ``"pusher"`` (predicted pusher positions; the
         ours-no-inv read-out, also usable on an ``ours`` model) or ``"action"`` (dp);
         None = the variant's own.
         """
         readout = self._checked_readout(readout)
+        n = self.cfg.diffusion.num_candidates
+        if n > 1:  # every observation n times, one batch: (B n, T_s, S)
+            obs_raw = obs_raw.repeat_interleave(n, dim=0)
         if self.cfg.frame != "block":
             out = self.plan(state_norm.normalize(obs_raw), generator, **kw)
-            return self.readout_actions(out, state_norm, action_norm, readout)
-        from policy.pushl.block_frame import from_frame_points, window_to_frame
+            acts = self.readout_actions(out, state_norm, action_norm, readout)
+            if n == 1:
+                return acts
+            states = state_norm.unnormalize(out["states"])
+        else:
+            from policy.pushl.block_frame import from_frame_points, states_from_frame, window_to_frame
 
-        obs_f, _, feats, pose, _ = window_to_frame(obs_raw)
-        out = self.plan(state_norm.normalize(obs_f), generator, frame=feats, **kw)
-        acts = self.readout_actions(out, state_norm, action_norm, readout)
-        return from_frame_points(acts.double(), pose.double()).to(acts.dtype)
+            obs_f, _, feats, pose, j = window_to_frame(obs_raw)
+            out = self.plan(state_norm.normalize(obs_f), generator, frame=feats, **kw)
+            acts = self.readout_actions(out, state_norm, action_norm, readout)
+            acts = from_frame_points(acts.double(), pose.double()).to(acts.dtype)
+            if n == 1:
+                return acts
+            states = states_from_frame(state_norm.unnormalize(out["states"]).double(), j, pose.double())
+        return self.best_candidates(acts, states, n)
+
+    def best_candidates(self, actions: torch.Tensor, states: torch.Tensor, n: int) -> torch.Tensor:
+        """Of ``n`` candidate plans per observation (world frame, sim units: actions (B n, T_a,
+        A), predicted states (B n, T_p, S), each observation's n candidates adjacent), the
+        actions (B, T_a, A) of the one whose predicted block keypoints at the end of the
+        horizon lie nearest the goal (:func:`policy.pushl.goal_distance.goal_distance`;
+        ties: the first)."""
+        from policy.pushl.goal_distance import goal_distance
+
+        p = self.cfg.pusher_index
+        dist = torch.as_tensor(goal_distance(states[:, -1, :p])).reshape(-1, n)
+        best = dist.argmin(dim=1)
+        return actions.reshape(-1, n, *actions.shape[1:])[torch.arange(len(best)), best]
 
     def _checked_readout(self, readout: str | None) -> str:
         readout = readout or self.default_readout

@@ -97,16 +97,29 @@ def pusher_frame(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return j, poses[torch.arange(len(j)), j]
 
 
-def states_to_frame(states: torch.Tensor, j: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
-    """States (B, T, 30) (world) -> the frame (j, pose) of each window (B,): every point
-    turned into the frame, the frame block's keypoints first."""
+def _map_states(states: torch.Tensor, j: torch.Tensor, pose: torch.Tensor, points) -> torch.Tensor:
+    """States (B, T, 30) with every point mapped by ``points`` (:func:`to_frame_points` or
+    :func:`from_frame_points`) and the two blocks' keypoints swapped where ``j`` = 1 (the
+    swap is its own inverse, so one function serves both ways)."""
     B, T, _ = states.shape
-    pts = to_frame_points(states[..., :STATE_WIDTH].reshape(B, T, STATE_WIDTH // 2, 2), pose)
+    pts = points(states[..., :STATE_WIDTH].reshape(B, T, STATE_WIDTH // 2, 2), pose)
     kp = pts[:, :, : 2 * N_KEYPOINTS].reshape(B, T, 2, N_KEYPOINTS * 2)
     swap = j.bool()[:, None, None]
     first = torch.where(swap, kp[:, :, 1], kp[:, :, 0])
     second = torch.where(swap, kp[:, :, 0], kp[:, :, 1])
     return torch.cat([first, second, pts[:, :, -1]], -1).to(states.dtype)
+
+
+def states_to_frame(states: torch.Tensor, j: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """States (B, T, 30) (world) -> the frame (j, pose) of each window (B,): every point
+    turned into the frame, the frame block's keypoints first."""
+    return _map_states(states, j, pose, to_frame_points)
+
+
+def states_from_frame(states: torch.Tensor, j: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`states_to_frame`: states (B, T, 30) in the frame (j, pose) of each
+    window (B,) -> world states, L0's keypoints first again."""
+    return _map_states(states, j, pose, from_frame_points)
 
 
 def frame_features(j: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:

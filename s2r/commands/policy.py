@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from policy.diffusion.config import PREDICTION_TYPES, SAMPLERS, T0_TERMS, TIMESTEP_SAMPLERS, WINDOW_SETS
+from policy.diffusion.config import MAX_CANDIDATES, PREDICTION_TYPES, SAMPLERS, T0_TERMS, TIMESTEP_SAMPLERS, WINDOW_SETS
 from policy.pushl.policy import EXPERTS
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
@@ -187,12 +187,15 @@ def _add_sampling_args(p: argparse.ArgumentParser, scope: str) -> None:
                    help=f"DDIM stochasticity in [0, 1] (0 deterministic; ddim only); {scope}")
     p.add_argument("--temperature", type=at.nonneg_float(), default=None,
                    help=f"initial-noise temperature, x_T = T * N(0, I); {scope}")
+    p.add_argument("--candidates", type=at.int_in(1, MAX_CANDIDATES, "a number of plans"), default=None, metavar="N",
+                   help="plans sampled per planning call; the one whose predicted blocks end nearest the goal runs "
+                        f"(state variants only; default 1); {scope}")
 
 
 def _sampling(args: argparse.Namespace) -> dict[str, Any]:
     """The given sampling flags as :func:`policy.diffusion.config.with_sampling` keywords."""
     kw = {"sampler": args.sampler, "num_steps": args.inference_steps, "temperature": args.temperature,
-          "eta": args.eta}
+          "eta": args.eta, "candidates": args.candidates}
     return {k: v for k, v in kw.items() if v is not None}
 
 
@@ -227,7 +230,7 @@ def _train(args: argparse.Namespace) -> int:
                       ("timestep_sampler", "timestep_sampler"), ("prediction_type", "prediction_type"),
                       ("sampler", "sampler"),
                       ("num_inference_steps", "inference_steps"), ("init_noise_temperature", "temperature"),
-                      ("ddim_eta", "eta")):
+                      ("ddim_eta", "eta"), ("num_candidates", "candidates")):
         if getattr(args, attr) is not None:
             p_over[f"diffusion.{key}"] = getattr(args, attr)
     if args.eta and (args.sampler or "ddim") != "ddim":
@@ -264,7 +267,7 @@ def _eval(args: argparse.Namespace) -> int:
     res["action_steps"] = pol.cfg.T_a
     d = pol.cfg.diffusion
     res["sampling"] = {"sampler": d.sampler, "inference_steps": d.num_inference_steps,
-                       "temperature": d.init_noise_temperature, "eta": d.ddim_eta}
+                       "temperature": d.init_noise_temperature, "eta": d.ddim_eta, "candidates": d.num_candidates}
     if args.json:
         print_json(res)
     else:
@@ -318,7 +321,9 @@ def _select(args: argparse.Namespace) -> int:
     if args.out is not None and any(same_file(s.path, args.out) for s in snaps):
         raise S2RError(f"--out {args.out} is one of the run's checkpoints; choose another output file")
     diffusion = _sampling(args)
-    with_sampling(policy_config_from_dict(load_checkpoint(snaps[0].path)["policy_config"]).diffusion, **diffusion)
+    pcfg = policy_config_from_dict(load_checkpoint(snaps[0].path)["policy_config"])
+    pcfg.diffusion = with_sampling(pcfg.diffusion, **diffusion)
+    pcfg.validate()  # the sampling against the variant too (--candidates on a dp run), before any rollout
     print(f"select: {len(snaps)} candidates x {len(seeds)} seeds ({args.max_steps} steps max)", file=sys.stderr)
     rows = evaluate_snapshots(snaps, seeds, args.max_steps, {"diffusion": diffusion}, workers=args.workers)
     best = best_row(rows)

@@ -1,0 +1,104 @@
+"""Benchmark: milliseconds per planning call of a state policy that samples N candidate
+plans and runs the one nearest the goal (``--candidates N``), against one plan (N = 1,
+the baseline) in the same run.
+
+    python benchmarks/candidates_latency.py [--checkpoint fixtures/policy/ours.pt]
+        [--candidates 1,8,16] [--calls 200] [--temperature T] [--json]
+
+Every N plans from the same observation windows: the first ``--calls`` planning windows
+(T_s observations each) of the held-out demonstrations, in file order, through
+:class:`policy.diffusion.runtime.DiffusionPolicy` with its traced U-Net and one torch
+thread, as the closed loop calls it. Prints the median and p95 per N; the issue's budget
+is 50 ms per planning call. Run it on a quiet machine: a second CPU-bound process roughly
+doubles the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+BUDGET_MS = 50.0
+
+
+def planning_windows(demos: Path, T_s: int, count: int) -> list[np.ndarray]:
+    """The first ``count`` windows (T_s, 30) of the demonstrations' observations, sim units."""
+    from policy.pushl.demos import read_demos
+
+    out: list[np.ndarray] = []
+    for d in read_demos(demos)[0]:
+        obs = np.concatenate([d["keypoints"], d["agent_pos"]], axis=1)
+        for t in range(T_s - 1, len(obs)):
+            out.append(obs[t - T_s + 1 : t + 1])
+            if len(out) == count:
+                return out
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", type=Path, default=ROOT / "fixtures/policy/ours.pt")
+    ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5")
+    ap.add_argument("--candidates", default="1,8,16", help="comma list of N (1 = the baseline; default 1,8,16)")
+    ap.add_argument("--calls", type=int, default=200, help="planning calls per N (default 200)")
+    ap.add_argument("--temperature", type=float, default=None, help="sampling temperature (default: the checkpoint's)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        ns = [int(x) for x in args.candidates.split(",") if x.strip()]
+    except ValueError:
+        print(f"candidates_latency: error: --candidates {args.candidates!r}: expected a comma list of integers",
+              file=sys.stderr)
+        return 2
+    if not ns or min(ns) < 1 or args.calls < 1:
+        print("candidates_latency: error: --candidates must be integers >= 1 and --calls >= 1", file=sys.stderr)
+        return 2
+    for p in (args.checkpoint, args.demos):
+        if not p.is_file():
+            print(f"candidates_latency: error: {p}: no such file", file=sys.stderr)
+            return 2
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+    from s2r.core.errors import S2RError
+
+    rows = []
+    for n in ns:
+        sampling = {"candidates": n, **({} if args.temperature is None else {"temperature": args.temperature})}
+        try:
+            pol = load_policy_from_checkpoint(args.checkpoint, diffusion=sampling)
+        except S2RError as exc:
+            print(f"candidates_latency: error: {args.checkpoint}: {exc}", file=sys.stderr)
+            return 2
+        windows = planning_windows(args.demos, pol.cfg.T_s, args.calls)
+        for w in windows[:5]:  # warm-up
+            pol.plan(w)
+        ms = []
+        for w in windows:
+            t0 = time.perf_counter()
+            pol.plan(w)
+            ms.append((time.perf_counter() - t0) * 1000.0)
+        rows.append({"candidates": n, "calls": len(ms), "ms_median": float(np.median(ms)),
+                     "ms_p95": float(np.percentile(ms, 95))})
+    out = {"checkpoint": str(args.checkpoint), "machine": platform.processor() or platform.machine(),
+           "budget_ms": BUDGET_MS, "rows": rows}
+    if args.json:
+        print(json.dumps(out, indent=1))
+    else:
+        print(f"{args.checkpoint}: ms per planning call (one torch thread; budget {BUDGET_MS:g} ms)")
+        print("| candidates | median | p95 |\n|---|---|---|")
+        for r in rows:
+            tag = " (baseline)" if r["candidates"] == 1 else ""
+            print(f"| {r['candidates']}{tag} | {r['ms_median']:.1f} | {r['ms_p95']:.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

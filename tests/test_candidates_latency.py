@@ -1,0 +1,32 @@
+"""benchmarks/candidates_latency.py: one plan (the baseline) and N candidates timed in one run."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.append(str(ROOT / "benchmarks"))
+
+import candidates_latency as cl  # noqa: E402
+
+
+def test_it_times_the_baseline_and_the_candidates_on_the_same_windows(capsys):
+    assert cl.main(["--candidates", "1,3", "--calls", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["candidates"] for r in out["rows"]] == [1, 3]
+    assert all(r["calls"] == 3 and 0 < r["ms_median"] <= r["ms_p95"] for r in out["rows"])
+    assert out["budget_ms"] == 50.0
+    windows = cl.planning_windows(ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5", 2, 5)
+    assert len(windows) == 5 and all(w.shape == (2, 30) for w in windows)
+
+
+def test_bad_arguments_and_an_action_policy_are_one_line_errors(capsys):
+    for argv in (["--candidates", "0"], ["--candidates", "x"], ["--calls", "0"],
+                 ["--checkpoint", "nope.pt"]):
+        assert cl.main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("candidates_latency: error:") and err.count("\n") == 1
+    assert cl.main(["--checkpoint", str(ROOT / "fixtures/policy/dp.pt"), "--candidates", "2", "--calls", "1"]) == 2
+    assert "variant dp predicts actions only" in capsys.readouterr().err

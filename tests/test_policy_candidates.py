@@ -1,0 +1,103 @@
+"""Best-of-N planning with a state policy: the goal distance that ranks candidate plans
+(policy.pushl.goal_distance), the block frame's way back to the world, and
+``DiffusionConfig.num_candidates``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from policy.diffusion.config import DiffusionConfig, InverseDynamicsConfig, PolicyConfig, UNetConfig, with_sampling
+from policy.diffusion.model import DiffusionPolicyModel
+from policy.diffusion.normalizer import Normalizer
+from policy.pushl.block_frame import pusher_frame, states_from_frame, states_to_frame
+from policy.pushl.goal_distance import TILING_KEYPOINTS, goal_distance
+from policy.pushl.task import GOAL_POSES, evaluate_poses, observation_from_state
+from s2r.core.errors import ConfigError
+
+torch.set_num_threads(1)
+coord = st.floats(60.0, 450.0)
+angle = st.floats(-math.pi, math.pi)
+
+
+def _obs(poses, pusher=(100.0, 100.0)) -> np.ndarray:
+    return observation_from_state(np.r_[np.ravel(poses), pusher])
+
+
+def test_goal_distance_is_zero_on_both_tilings_and_the_mean_keypoint_offset_elsewhere():
+    goal = np.array(GOAL_POSES)
+    swapped = goal[::-1]  # each block on the other's goal pose: the goal turned by a half turn
+    assert evaluate_poses(swapped)["success"]  # the task accepts the second tiling
+    assert goal_distance(_obs(goal)[:28]) == pytest.approx(0.0, abs=1e-9)
+    assert goal_distance(_obs(swapped)[:28]) == pytest.approx(0.0, abs=1e-9)
+    shifted = goal + [[3.0, 4.0, 0.0], [3.0, 4.0, 0.0]]  # both blocks 5 units off
+    assert goal_distance(_obs(shifted)[:28]) == pytest.approx(5.0, abs=1e-9)
+    # batched, from a tensor, with the leading shape kept
+    kp = torch.as_tensor(np.stack([_obs(goal)[:28], _obs(shifted)[:28]]))[None]
+    assert np.allclose(goal_distance(kp), [[0.0, 5.0]], atol=1e-9)
+    assert TILING_KEYPOINTS.shape == (2, 14, 2)
+    with pytest.raises(ValueError, match="28"):
+        goal_distance(np.zeros(30))
+
+
+@settings(max_examples=30, deadline=None)
+@given(coord, coord, angle, coord, coord, angle, coord, coord)
+def test_states_come_back_from_the_block_frame(u0, v0, a0, u1, v1, a1, pu, pv):
+    s = torch.as_tensor(_obs([[u0, v0, a0], [u1, v1, a1]], (pu, pv)))[None]
+    j, pose = pusher_frame(s)
+    window = torch.stack([s, s + 1.0], 1)  # (1, 2, 30)
+    back = states_from_frame(states_to_frame(window, j, pose), j, pose)
+    assert torch.allclose(back, window, atol=1e-7)
+
+
+def _tiny(variant: str = "ours", frame: str = "world", candidates: int = 1) -> DiffusionPolicyModel:
+    torch.manual_seed(0)
+    cfg = PolicyConfig(variant=variant, frame=frame, unet=UNetConfig(down_dims=(8, 16), step_embed_dim=16, n_groups=4),
+                       inverse=InverseDynamicsConfig(hidden_dims=(32,)),
+                       diffusion=DiffusionConfig(num_candidates=candidates))
+    return DiffusionPolicyModel(cfg).eval()
+
+
+@pytest.mark.parametrize("frame", ["world", "block"])
+def test_the_candidate_nearest_the_goal_is_executed(frame):
+    rs = np.random.RandomState(0)
+    norms = Normalizer.fit(rs.rand(100, 30) * 512), Normalizer.fit(rs.rand(100, 2) * 512)
+    obs = torch.as_tensor(np.stack([_obs([[200, 150, 0.3], [320, 330, -1.0]], (180, 120))] * 2),
+                          dtype=torch.float32)[None]
+    n = 6
+    best_of_n = _tiny(frame=frame, candidates=n)
+    single = _tiny(frame=frame)
+    single.load_state_dict(best_of_n.state_dict())
+    # the n candidates are the n samples one batch of n identical observations draws
+    acts_n = best_of_n.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=2)
+    batch = obs.repeat(n, 1, 1)
+    if frame == "block":
+        from policy.pushl.block_frame import from_frame_points, window_to_frame
+
+        obs_f, _, feats, pose, j = window_to_frame(batch)
+        out = single.plan(norms[0].normalize(obs_f), torch.Generator().manual_seed(3), frame=feats, num_steps=2)
+        acts = from_frame_points(single.readout_actions(out, *norms).double(), pose.double()).float()
+        states = states_from_frame(norms[0].unnormalize(out["states"]).double(), j, pose.double())
+    else:
+        out = single.plan(norms[0].normalize(batch), torch.Generator().manual_seed(3), num_steps=2)
+        acts, states = single.readout_actions(out, *norms), norms[0].unnormalize(out["states"])
+    dist = goal_distance(states[:, -1, :28])
+    assert len(set(np.round(dist, 6))) == n  # the candidates differ
+    assert acts_n.shape == (1, 4, 2)
+    assert torch.allclose(acts_n[0], acts[int(np.argmin(dist))].to(acts_n.dtype), atol=1e-5)
+
+
+def test_candidates_are_refused_where_no_states_are_predicted_or_out_of_range():
+    with pytest.raises(ConfigError, match="variant dp predicts actions only"):
+        _tiny("dp", candidates=4)
+    for bad in (0, 257, 2.5, True):
+        with pytest.raises(ConfigError, match="num_candidates"):
+            DiffusionConfig(num_candidates=bad).validate()
+    assert with_sampling(DiffusionConfig(), candidates=8).num_candidates == 8
+    with pytest.raises(ConfigError, match="Push-L layout"):
+        PolicyConfig(state_dim=20, pusher_index=18, diffusion=DiffusionConfig(num_candidates=2)).validate()
