@@ -27,7 +27,9 @@ model; on the training file itself it measures whether the fit finishes what it 
 so a state the lookup comes back to cannot repeat for ever (``episodes_stalled`` counts the
 failed episodes that ended with the blocks static, :attr:`EpisodeResult.stalled`).
 ``--noise SIGMA`` adds N(0, SIGMA^2) to every planned target (sim units; drawn per episode
-from its seed), so that a near miss is not repeated exactly.
+from its seed), so that a near miss is not repeated exactly. ``--json`` also lists every
+closed-loop episode (``episodes``: seed, success, score, steps, final coverage, left arena,
+stalled).
 
 The closed-loop wrapper plans every 4 steps from the last two observations, as in training.
 Until session 11 it returned 4 targets per call, so the loop called it every 4 steps and
@@ -323,7 +325,7 @@ def _episode(args):
     torch.set_num_threads(1)
     r = run_episode(make_policy(*state, seed=seed), seed=seed, max_steps=500)
     return {"seed": seed, "success": r.success, "score": r.max_reward, "left_arena": r.block_left_arena,
-            "stalled": r.stalled}
+            "stalled": r.stalled, "steps": r.steps, "final_coverage": r.final_coverage}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -493,6 +495,7 @@ def main(argv: list[str] | None = None) -> int:
         "episodes_block_left_arena": int(sum(r["left_arena"] for r in res)),
         "episodes_stalled": int(sum(r["stalled"] for r in res)),
         "takeover": takeover,
+        "episodes": res,
     }
     print(json.dumps(out, indent=1) if args.json else
           f"{args.model.upper()} on {args.demos.name}: first-target error {out['first_target_error_train']:.1f} train / "

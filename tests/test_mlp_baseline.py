@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -220,3 +221,15 @@ def test_target_noise_is_drawn_per_plan_from_the_episode_seed():
     assert np.array_equal(a, targets(mb.make_policy(nn, stats, noise=3.0, seed=7)))  # the seed fixes the draws
     assert not np.array_equal(a, targets(mb.make_policy(nn, stats, noise=3.0, seed=8)))
     assert 2.5 < a.std() < 3.5 and abs(a.mean()) < 0.5  # N(0, 3^2) per target and axis, sim units
+
+
+def test_the_json_lists_every_closed_loop_episode(capsys):
+    demos = str(ROOT / "fixtures/demos/pushl_expert_plan_starts_1223_15.hdf5")
+    assert mb.main(["--model", "nn", "--demos", demos, "--heldout", demos, "--seeds", "5000-5001", "--workers", "1",
+                    "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    eps = out["episodes"]
+    assert [e["seed"] for e in eps] == [5000, 5001]
+    assert out["success_rate"] == sum(e["success"] for e in eps) / 2
+    assert out["mean_score"] == sum(e["score"] for e in eps) / 2
+    assert all(1 <= e["steps"] <= 500 and 0.0 <= e["final_coverage"] <= 1.0 for e in eps)
