@@ -101,3 +101,18 @@ def test_candidates_are_refused_where_no_states_are_predicted_or_out_of_range():
     assert with_sampling(DiffusionConfig(), candidates=8).num_candidates == 8
     with pytest.raises(ConfigError, match="Push-L layout"):
         PolicyConfig(state_dim=20, pusher_index=18, diffusion=DiffusionConfig(num_candidates=2)).validate()
+
+
+def test_the_committed_block_frame_checkpoint_plans_with_candidates():
+    from pathlib import Path
+
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    path = Path(__file__).resolve().parent.parent / "fixtures/policy/ours_block.pt"
+    pol = load_policy_from_checkpoint(path, diffusion={"candidates": 4, "temperature": 1.0})
+    assert pol.cfg.frame == "block" and pol.cfg.variant == "ours" and pol.cfg.diffusion.num_candidates == 4
+    o = _obs([[200, 150, 0.3], [320, 330, -1.0]], (180, 120))
+    acts = pol.plan(np.stack([o, o]))
+    assert acts.shape == (4, 2) and np.isfinite(acts).all()
+    # the targets stay near the pusher (sim units), as a push does: none across the table
+    assert np.linalg.norm(acts - o[28:30], axis=1).max() < 100.0
