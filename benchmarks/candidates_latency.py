@@ -5,8 +5,9 @@ the baseline) in the same run.
     python benchmarks/candidates_latency.py [--checkpoint fixtures/policy/ours.pt]
         [--candidates 1,8,16] [--calls 200] [--temperature T] [--json]
 
-Every N plans from the same observation windows: the first ``--calls`` planning windows
-(T_s observations each) of the held-out demonstrations, in file order, through
+Every N plans from the same observation windows, interleaved (each window planned by every
+N in turn): the first ``--calls`` planning windows (T_s observations each) of the held-out
+demonstrations, in file order, through
 :class:`policy.diffusion.runtime.DiffusionPolicy` with its traced U-Net and one torch
 thread, as the closed loop calls it. Prints the median and p95 per N; the issue's budget
 is 50 ms per planning call. Run it on a quiet machine: a second CPU-bound process roughly
@@ -69,34 +70,36 @@ def main(argv: list[str] | None = None) -> int:
     from policy.diffusion.runtime import load_policy_from_checkpoint
     from s2r.core.errors import S2RError
 
-    rows = []
+    policies = []
     for n in ns:
         sampling = {"candidates": n, **({} if args.temperature is None else {"temperature": args.temperature})}
         try:
-            pol = load_policy_from_checkpoint(args.checkpoint, diffusion=sampling)
+            policies.append(load_policy_from_checkpoint(args.checkpoint, diffusion=sampling))
         except S2RError as exc:
             print(f"candidates_latency: error: {args.checkpoint}: {exc}", file=sys.stderr)
             return 2
-        windows = planning_windows(args.demos, pol.cfg.T_s, args.calls)
-        for w in windows[:5]:  # warm-up
+    windows = planning_windows(args.demos, policies[0].cfg.T_s, args.calls)
+    for pol in policies:  # warm-up
+        for w in windows[:5]:
             pol.plan(w)
-        ms = []
-        for w in windows:
+    ms: list[list[float]] = [[] for _ in ns]
+    for w in windows:  # interleaved, so a change of the machine's speed hits every N alike
+        for k, pol in enumerate(policies):
             t0 = time.perf_counter()
             pol.plan(w)
-            ms.append((time.perf_counter() - t0) * 1000.0)
-        rows.append({"candidates": n, "calls": len(ms), "ms_median": float(np.median(ms)),
-                     "ms_p95": float(np.percentile(ms, 95))})
+            ms[k].append((time.perf_counter() - t0) * 1000.0)
+    rows = [{"candidates": n, "calls": len(m), "ms_median": float(np.median(m)), "ms_p95": float(np.percentile(m, 95)),
+             "x_baseline": float(np.median(m) / np.median(ms[0]))} for n, m in zip(ns, ms)]
     out = {"checkpoint": str(args.checkpoint), "machine": platform.processor() or platform.machine(),
            "budget_ms": BUDGET_MS, "rows": rows}
     if args.json:
         print(json.dumps(out, indent=1))
     else:
         print(f"{args.checkpoint}: ms per planning call (one torch thread; budget {BUDGET_MS:g} ms)")
-        print("| candidates | median | p95 |\n|---|---|---|")
+        print("| candidates | median | p95 | median / first row |\n|---|---|---|---|")
         for r in rows:
             tag = " (baseline)" if r["candidates"] == 1 else ""
-            print(f"| {r['candidates']}{tag} | {r['ms_median']:.1f} | {r['ms_p95']:.1f} |")
+            print(f"| {r['candidates']}{tag} | {r['ms_median']:.1f} | {r['ms_p95']:.1f} | {r['x_baseline']:.2f} |")
     return 0
 
 
