@@ -19,14 +19,15 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from policy.pushl.task import GOAL_POSES
+from policy.pushl.expert import target_poses
 from transforms.blocks import BLOCK_NAMES, NUM_KEYPOINTS, keypoints_at
 
 #: The keypoints (2 tilings, 2 blocks x 7, 2) the goal tilings put the blocks' keypoints at,
-#: sim units: [0] each block on its own goal pose, [1] each on the other block's goal pose.
+#: sim units: [0] the nominal tiling, [1] the swapped one (the expert's
+#: :func:`policy.pushl.expert.target_poses`, the one definition of both).
 TILING_KEYPOINTS: NDArray[np.float64] = np.stack([
-    np.concatenate([keypoints_at(name, GOAL_POSES[goal]) for name, goal in zip(BLOCK_NAMES, goals)])
-    for goals in ((0, 1), (1, 0))
+    np.concatenate([keypoints_at(name, pose) for name, pose in zip(BLOCK_NAMES, target_poses(swapped))])
+    for swapped in (False, True)
 ])
 
 
