@@ -154,6 +154,18 @@ class DiffusionPolicy:
         return acts[0].numpy()
 
 
+def sampled_config(data: dict[str, Any], diffusion: dict[str, Any] | None = None) -> PolicyConfig:
+    """The :class:`PolicyConfig` of a loaded checkpoint with the inference overrides
+    ``diffusion`` (:func:`policy.diffusion.config.with_sampling` keywords), validated as a
+    whole (:class:`ConfigError` names the first bad field: a value out of range, or a
+    setting the variant cannot take, such as candidates for dp)."""
+    cfg = policy_config_from_dict(data["policy_config"])
+    if diffusion:
+        cfg.diffusion = with_sampling(cfg.diffusion, **diffusion)
+    cfg.validate()
+    return cfg
+
+
 def model_from_checkpoint(
     data: dict[str, Any], weights: str = "ema", diffusion: dict[str, Any] | None = None
 ) -> tuple[DiffusionPolicyModel, Normalizer, Normalizer]:
@@ -163,10 +175,7 @@ def model_from_checkpoint(
     :func:`policy.diffusion.config.with_sampling`: ``sampler``, ``num_steps``,
     ``temperature``, ``eta``; validated, :class:`ConfigError` when out of range).
     A config written before a field existed gets that field's default (today's behaviour)."""
-    cfg = policy_config_from_dict(data["policy_config"])
-    if diffusion:
-        cfg.diffusion = with_sampling(cfg.diffusion, **diffusion)
-    model = DiffusionPolicyModel(cfg)
+    model = DiffusionPolicyModel(sampled_config(data, diffusion))
     state = data["ema"]["model"] if weights == "ema" else data["model"]
     try:
         model.load_state_dict(state)

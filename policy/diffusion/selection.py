@@ -153,14 +153,13 @@ def export_selected(row: dict[str, Any], out: str | Path, seeds: Sequence[int], 
     choice (``diffusion``, :func:`policy.diffusion.config.with_sampling` keywords) are
     written into its policy config, so the exported file samples as it was judged."""
     from policy.diffusion.checkpoint import export_checkpoint, load_checkpoint
-    from policy.diffusion.config import policy_config_from_dict, to_dict, with_sampling
+    from policy.diffusion.config import to_dict
+    from policy.diffusion.runtime import sampled_config
 
     extra: dict[str, Any] = {
         "selection": {"seeds": [int(s) for s in seeds], "max_steps": int(max_steps), "step": int(row["step"]),
                       "sampling": dict(diffusion or {}), "rows": [dict(r) for r in rows]},
     }
     if diffusion:
-        pcfg = policy_config_from_dict(load_checkpoint(row["path"])["policy_config"])
-        pcfg.diffusion = with_sampling(pcfg.diffusion, **diffusion)
-        extra["policy_config"] = to_dict(pcfg)
+        extra["policy_config"] = to_dict(sampled_config(load_checkpoint(row["path"]), diffusion))
     return export_checkpoint(row["path"], out, extra=extra)

@@ -311,7 +311,7 @@ def _collect(args: argparse.Namespace) -> int:
 
 def _select(args: argparse.Namespace) -> int:
     from policy.diffusion.checkpoint import load_checkpoint
-    from policy.diffusion.config import policy_config_from_dict, with_sampling
+    from policy.diffusion.runtime import sampled_config
     from policy.diffusion.selection import best_row, check_validation_seeds, evaluate_snapshots, export_selected, list_snapshots
     from policy.pushl.evaluate import parse_seed_range
     from s2r.argtypes import same_file
@@ -321,9 +321,7 @@ def _select(args: argparse.Namespace) -> int:
     if args.out is not None and any(same_file(s.path, args.out) for s in snaps):
         raise S2RError(f"--out {args.out} is one of the run's checkpoints; choose another output file")
     diffusion = _sampling(args)
-    pcfg = policy_config_from_dict(load_checkpoint(snaps[0].path)["policy_config"])
-    pcfg.diffusion = with_sampling(pcfg.diffusion, **diffusion)
-    pcfg.validate()  # the sampling against the variant too (--candidates on a dp run), before any rollout
+    sampled_config(load_checkpoint(snaps[0].path), diffusion)  # refused before any rollout (e.g. --candidates on dp)
     print(f"select: {len(snaps)} candidates x {len(seeds)} seeds ({args.max_steps} steps max)", file=sys.stderr)
     rows = evaluate_snapshots(snaps, seeds, args.max_steps, {"diffusion": diffusion}, workers=args.workers)
     best = best_row(rows)
