@@ -21,6 +21,15 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
+def _sampler_label(d) -> str:
+    """How a row's policy samples: the sampler and its steps, and the candidates ranked per
+    call with their temperature when more than one (``DiffusionConfig.num_candidates``)."""
+    label = f"{d.sampler} x{d.num_inference_steps}"
+    if d.num_candidates > 1:
+        label += f", best of {d.num_candidates} at temperature {d.init_noise_temperature:g}"
+    return label
+
+
 def _row(name: str, ckpt: Path, readout: str | None, seeds: list[int], max_steps: int) -> dict:
     from policy.diffusion.checkpoint import load_checkpoint
     from policy.diffusion.evaluation import evaluate_with_latency
@@ -46,7 +55,7 @@ def _row(name: str, ckpt: Path, readout: str | None, seeds: list[int], max_steps
         "params_M": sum(v.numel() for v in data["ema"]["model"].values()) / 1e6,
         "episodes": res["episodes"],
         "eval_s": res["wall_s"],
-        "sampler": f"{pol.cfg.diffusion.sampler} x{pol.cfg.diffusion.num_inference_steps}",
+        "sampler": _sampler_label(pol.cfg.diffusion),
     }
 
 

@@ -116,3 +116,44 @@ def test_the_committed_block_frame_checkpoint_plans_with_candidates():
     assert acts.shape == (4, 2) and np.isfinite(acts).all()
     # the targets stay near the pusher (sim units), as a push does: none across the table
     assert np.linalg.norm(acts - o[28:30], axis=1).max() < 100.0
+
+
+def test_the_shipped_checkpoint_samples_as_it_was_chosen():
+    """fixtures/policy/ours.pt (session 19) is ours_block.pt's weights with the sampling it
+    was judged with on validation seeds 5000-5099 written into its config: 8 candidates at
+    temperature 1; the legacy checkpoint keeps one plan at temperature 0.5."""
+    from pathlib import Path
+
+    from policy.diffusion.checkpoint import load_checkpoint
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    root = Path(__file__).resolve().parent.parent / "fixtures/policy"
+    pol = load_policy_from_checkpoint(root / "ours.pt")
+    d = pol.cfg.diffusion
+    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
+    data, block = load_checkpoint(root / "ours.pt"), load_checkpoint(root / "ours_block.pt")
+    assert data["selection"]["sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert data["selection"]["seeds"] == list(range(5000, 5100))
+    assert not set(data["selection"]["seeds"]) & set(range(100000, 100050))  # never the test seeds
+    assert sum(r["successes"] for r in data["selection"]["rows"]) == 9
+    for k, v in data["ema"]["model"].items():  # the same network as ours_block.pt
+        assert torch.equal(v, block["ema"]["model"][k]), k
+    legacy = load_policy_from_checkpoint(root / "ours_legacy.pt").cfg.diffusion
+    assert (legacy.num_candidates, legacy.init_noise_temperature) == (1, 0.5)
+
+
+def test_the_policy_benchmark_labels_the_sampling_it_ran():
+    """benchmarks/policy.py's sampler column names the candidates and their temperature, so a
+    row of the shipped best-of-8 checkpoint is not read as one plan."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks/policy.py"
+    spec = importlib.util.spec_from_file_location("policy_benchmark", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench._sampler_label(DiffusionConfig()) == "ddim x8"
+    assert bench._sampler_label(DiffusionConfig(num_candidates=8, init_noise_temperature=1.0)) == \
+        "ddim x8, best of 8 at temperature 1"
+    assert bench._sampler_label(DiffusionConfig(sampler="ddpm", num_inference_steps=20, num_candidates=2,
+                                                init_noise_temperature=0.75)) == "ddpm x20, best of 2 at temperature 0.75"

@@ -165,13 +165,13 @@ def _loss_aware_p(loss: np.ndarray) -> np.ndarray:
 
 
 def test_discretized_t0_term_stops_over_drawing_t0_on_the_shipped_checkpoint():
-    """Per-t losses of the shipped ours.pt on its demos: with the continuous t = 0 term the
+    """Per-t losses of the legacy shipped checkpoint (ours_legacy.pt, shipped before session 19) on its demos: with the continuous t = 0 term the
     hybrid loss at t = 0 is negative (vb_0 ~ -5 bits) and the loss-aware sampler draws
     t = 0 ~12x more than uniform; the discretised term is >= 0 and draws it less."""
     from policy.diffusion.dataset import WindowSampler, load_demonstrations
     from policy.diffusion.runtime import model_from_checkpoint
 
-    model, sn, an = model_from_checkpoint(load_checkpoint(ROOT / "fixtures" / "policy" / "ours.pt"))
+    model, sn, an = model_from_checkpoint(load_checkpoint(ROOT / "fixtures" / "policy" / "ours_legacy.pt"))
     cfg = model.cfg
     w = WindowSampler(load_demonstrations(ROOT / "fixtures" / "demos" / "pushl_expert_200.hdf5"), cfg.T_p, cfg.T_s, cfg.T_a)
     S, A, V = w.sample(32, torch.Generator().manual_seed(0))
@@ -269,7 +269,7 @@ def test_old_config_dicts_load_with_todays_behaviour(run_dir, demo_file, tmp_pat
     tr = train(demo_file, "ours", old, steps=7, resume=True, progress=False, evaluator=None)
     assert tr.ema.power == 0.0 and tr.opt.param_groups[0]["betas"] == (0.9, 0.999) and tr.step == 7
     # the shipped checkpoints (written before the fields) load and keep their sampling
-    pol = load_policy_from_checkpoint(ROOT / "fixtures" / "policy" / "ours.pt")
+    pol = load_policy_from_checkpoint(ROOT / "fixtures" / "policy" / "ours_legacy.pt")
     assert pol.model.diffusion.cfg.t0_term == "gaussian" and pol.model.diffusion.cfg.ddim_eta == 0.0
 
 
