@@ -16,12 +16,16 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+if TYPE_CHECKING:
+    from policy.diffusion.config import DiffusionConfig
 
-def _sampler_label(d) -> str:
+
+def _sampler_label(d: DiffusionConfig) -> str:
     """How a row's policy samples: the sampler and its steps, and the candidates ranked per
     call with their temperature when more than one (``DiffusionConfig.num_candidates``)."""
     label = f"{d.sampler} x{d.num_inference_steps}"

@@ -165,7 +165,8 @@ def _loss_aware_p(loss: np.ndarray) -> np.ndarray:
 
 
 def test_discretized_t0_term_stops_over_drawing_t0_on_the_shipped_checkpoint():
-    """Per-t losses of the legacy shipped checkpoint (ours_legacy.pt, shipped before session 19) on its demos: with the continuous t = 0 term the
+    """Per-t losses of the checkpoint shipped until session 18 (ours_legacy.pt) on its demos:
+    with the continuous t = 0 term the
     hybrid loss at t = 0 is negative (vb_0 ~ -5 bits) and the loss-aware sampler draws
     t = 0 ~12x more than uniform; the discretised term is >= 0 and draws it less."""
     from policy.diffusion.dataset import WindowSampler, load_demonstrations
