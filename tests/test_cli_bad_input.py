@@ -490,7 +490,8 @@ def test_interrupted_estimate_writes_nothing(tmp_path):
     # a small synthetic recording, outside the working folder
     src = tmp_path / "in"
     src.mkdir()
-    assert main(["synth", "record", "--out", str(src / "rec.h5"), "--frames", "12", "--no-robot"]) == 0
+    # 30 frames: with 12, a fast estimate once finished (rc 0) before the interrupt landed
+    assert main(["synth", "record", "--out", str(src / "rec.h5"), "--frames", "30", "--no-robot"]) == 0
     work = tmp_path / "work"
     work.mkdir()
     # at the start, and once the first frame is done (its per-frame postfix "N ms L0:ok ...",
