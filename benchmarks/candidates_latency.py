@@ -3,13 +3,15 @@ plans and runs the one nearest the goal (``--candidates N``), against one plan (
 the baseline) in the same run.
 
     python benchmarks/candidates_latency.py [--checkpoint fixtures/policy/ours.pt]
-        [--candidates 1,8,16] [--calls 200] [--temperature T] [--json]
+        [--candidates 1,8,16] [--inference-steps 8,4] [--calls 200] [--temperature T] [--json]
 
 Every N plans from the same observation windows, interleaved (each window planned by every
 N in turn): the first ``--calls`` planning windows (T_s observations each) of the held-out
 demonstrations, in file order, through
 :class:`policy.diffusion.runtime.DiffusionPolicy` with its traced U-Net and one torch
-thread, as the closed loop calls it. Prints the median and p95 per N; the issue's budget
+thread, as the closed loop calls it. ``--inference-steps`` times every N at each of the
+listed DDIM step counts as well (default: the checkpoint's own only); the baseline is the
+first row, one plan at the first step count. Prints the median and p95 per row; the issue's budget
 is 50 ms per planning call. Run it on a quiet machine: a second CPU-bound process roughly
 doubles the figures.
 """
@@ -50,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", type=Path, default=ROOT / "fixtures/policy/ours.pt")
     ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5")
     ap.add_argument("--candidates", default="1,8,16", help="comma list of N (1 = the baseline; default 1,8,16)")
+    ap.add_argument("--inference-steps", default=None,
+                    help="comma list of DDIM step counts, each timed with every N (default: the checkpoint's)")
     ap.add_argument("--calls", type=int, default=200, help="planning calls per N (default 200)")
     ap.add_argument("--temperature", type=float, default=None, help="sampling temperature (default: the checkpoint's)")
     ap.add_argument("--json", action="store_true")
@@ -63,6 +67,16 @@ def main(argv: list[str] | None = None) -> int:
     if not ns or min(ns) < 1 or args.calls < 1:
         print("candidates_latency: error: --candidates must be integers >= 1 and --calls >= 1", file=sys.stderr)
         return 2
+    steps: list[int | None] = [None]
+    if args.inference_steps is not None:
+        try:
+            steps = [int(x) for x in args.inference_steps.split(",") if x.strip()]
+        except ValueError:
+            steps = []
+        if not steps or min(steps) < 1:
+            print(f"candidates_latency: error: --inference-steps {args.inference_steps!r}: expected a comma list of "
+                  "integers >= 1", file=sys.stderr)
+            return 2
     for p in (args.checkpoint, args.demos):
         if not p.is_file():
             print(f"candidates_latency: error: {p}: no such file", file=sys.stderr)
@@ -70,9 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     from policy.diffusion.runtime import load_policy_from_checkpoint
     from s2r.core.errors import S2RError
 
-    policies = []
-    for n in ns:
-        sampling = {"candidates": n, **({} if args.temperature is None else {"temperature": args.temperature})}
+    policies, combos = [], [(n, k) for k in steps for n in ns]
+    for n, k in combos:
+        sampling = {"candidates": n, **({} if args.temperature is None else {"temperature": args.temperature}),
+                    **({} if k is None else {"num_steps": k})}
         try:
             policies.append(load_policy_from_checkpoint(args.checkpoint, diffusion=sampling))
         except S2RError as exc:
@@ -82,24 +97,26 @@ def main(argv: list[str] | None = None) -> int:
     for pol in policies:  # warm-up
         for w in windows[:5]:
             pol.plan(w)
-    ms: list[list[float]] = [[] for _ in ns]
+    ms: list[list[float]] = [[] for _ in combos]
     for w in windows:  # interleaved, so a change of the machine's speed hits every N alike
         for k, pol in enumerate(policies):
             t0 = time.perf_counter()
             pol.plan(w)
             ms[k].append((time.perf_counter() - t0) * 1000.0)
-    rows = [{"candidates": n, "calls": len(m), "ms_median": float(np.median(m)), "ms_p95": float(np.percentile(m, 95)),
-             "x_baseline": float(np.median(m) / np.median(ms[0]))} for n, m in zip(ns, ms)]
+    rows = [{"candidates": n, "inference_steps": pol.cfg.diffusion.num_inference_steps, "calls": len(m),
+             "ms_median": float(np.median(m)), "ms_p95": float(np.percentile(m, 95)),
+             "x_baseline": float(np.median(m) / np.median(ms[0]))} for (n, _), pol, m in zip(combos, policies, ms)]
     out = {"checkpoint": str(args.checkpoint), "machine": platform.processor() or platform.machine(),
            "budget_ms": BUDGET_MS, "rows": rows}
     if args.json:
         print(json.dumps(out, indent=1))
     else:
         print(f"{args.checkpoint}: ms per planning call (one torch thread; budget {BUDGET_MS:g} ms)")
-        print("| candidates | median | p95 | median / first row |\n|---|---|---|---|")
-        for r in rows:
-            tag = " (baseline)" if r["candidates"] == 1 else ""
-            print(f"| {r['candidates']}{tag} | {r['ms_median']:.1f} | {r['ms_p95']:.1f} | {r['x_baseline']:.2f} |")
+        print("| candidates | DDIM steps | median | p95 | median / first row |\n|---|---|---|---|---|")
+        for i, r in enumerate(rows):
+            tag = " (baseline)" if i == 0 else ""
+            print(f"| {r['candidates']}{tag} | {r['inference_steps']} | {r['ms_median']:.1f} | {r['ms_p95']:.1f} | "
+                  f"{r['x_baseline']:.2f} |")
     return 0
 
 

@@ -16,16 +16,21 @@ from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
 from policy.pushl.block_frame import (
     block_poses,
+    GOAL_FEATURES,
+    GOAL_SCALE,
     frame_features,
     from_frame_points,
+    goal_features,
     pusher_frame,
     states_to_frame,
     to_frame_points,
     window_to_frame,
 )
+from policy.pushl.expert import target_poses
+from policy.pushl.goal_distance import TILING_KEYPOINTS
 from policy.pushl.task import observation_from_state
 from s2r.core.errors import ConfigError
-from transforms.blocks import BLOCK_NAMES, KEYPOINTS, outline_at
+from transforms.blocks import BLOCK_NAMES, KEYPOINTS, goal_rectangle_centre, outline_at
 
 coord = st.floats(60.0, 450.0)
 angle = st.floats(-math.pi, math.pi)
@@ -110,3 +115,53 @@ def test_frame_points_round_trip():
     f = frame_features(torch.tensor([1, 0]), pose)
     assert f[:, 4].tolist() == [1.0, -1.0] and torch.allclose(f[0, :2], torch.tensor([100 / 256 - 1, 50 / 256 - 1],
                                                                                        dtype=torch.float64))
+
+
+@pytest.mark.parametrize("swapped", [False, True])
+def test_the_goal_error_is_zero_on_either_tiling_and_reads_a_shift_in_the_frame(swapped):
+    T = target_poses(swapped)
+    s = _state(T[0], T[1], (100.0, 100.0))
+    j, pose = pusher_frame(s[None])
+    assert goal_features(s[None], j, pose).abs().max().item() < 1e-9
+    # the frame block 3 units off its slot along its own x axis: every one of its 7 keypoints
+    # reads asinh(-3 / GOAL_SCALE) on the frame's u axis, 0 on v; the other block's read 0
+    k = int(j)
+    moved = np.array(T, float)
+    moved[k, :2] += 3.0 * np.array([math.cos(T[k, 2]), math.sin(T[k, 2])])
+    pusher = outline_at(BLOCK_NAMES[k], moved[k])[0] + np.array([0.0, -12.0])
+    s2 = _state(moved[0], moved[1], pusher)
+    j2, pose2 = pusher_frame(s2[None])
+    assert int(j2) == k
+    g = goal_features(s2[None], j2, pose2)[0].numpy().reshape(14, 2)
+    assert g.shape == (14, 2) and GOAL_FEATURES == 28
+    assert np.allclose(g[:7, 0], math.asinh(-3.0 / GOAL_SCALE), atol=1e-7) and np.allclose(g[:7, 1], 0.0, atol=1e-7)
+    assert np.allclose(g[7:], 0.0, atol=1e-7)
+
+
+@settings(max_examples=30, deadline=None)
+@given(coord, coord, angle, coord, coord, angle, coord, coord)
+def test_the_goal_error_is_unchanged_by_a_half_turn_about_the_goal_centre(u0, v0, a0, u1, v1, a1, pu, pv):
+    s = _state((u0, v0, a0), (u1, v1, a1), (pu, pv))
+    c = np.asarray(goal_rectangle_centre(), float)
+    turned = torch.as_tensor((2.0 * c - s.numpy().reshape(15, 2)).reshape(30))
+    j, pose = pusher_frame(s[None])
+    jt, pose_t = pusher_frame(turned[None])
+    assert int(j) == int(jt)
+    assert torch.allclose(goal_features(s[None], j, pose), goal_features(turned[None], jt, pose_t), atol=1e-6)
+
+
+def test_a_goal_conditioned_model_gets_28_more_condition_entries_and_needs_the_block_frame():
+    cfg = PolicyConfig(variant="ours", frame="block", goal_condition=True, unet=UNetConfig(down_dims=(8, 16)))
+    cfg.validate()
+    assert cfg.cond_dim == 2 * 30 + 5 + 28
+    win = torch.stack([_state((200.0, 220.0, 0.4), (330.0, 300.0, 2.0), (170.0, 250.0))] * 2)[None]
+    feats = window_to_frame(win, goal=True)[2]
+    assert feats.shape == (1, 5 + 28)
+    assert torch.equal(feats[:, :5], window_to_frame(win)[2])
+    m = DiffusionPolicyModel(cfg)
+    norm = Normalizer(np.zeros(30), np.ones(30))
+    acts = m.plan_actions(win.float(), norm, Normalizer(np.zeros(2), np.ones(2)), torch.Generator().manual_seed(0))
+    assert acts.shape == (1, cfg.T_a, 2) and torch.isfinite(acts).all()
+    with pytest.raises(ConfigError, match="goal_condition needs frame = 'block'"):
+        PolicyConfig(goal_condition=True).validate()
+    assert len(TILING_KEYPOINTS) == 2

@@ -18,12 +18,21 @@ def test_it_times_the_baseline_and_the_candidates_on_the_same_windows(capsys):
     assert [r["candidates"] for r in out["rows"]] == [1, 3]
     assert all(r["calls"] == 3 and 0 < r["ms_median"] <= r["ms_p95"] for r in out["rows"])
     assert out["budget_ms"] == 50.0
+    assert all(r["inference_steps"] == 8 for r in out["rows"])  # the checkpoint's own
     windows = cl.planning_windows(ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5", 2, 5)
     assert len(windows) == 5 and all(w.shape == (2, 30) for w in windows)
 
 
+def test_it_times_every_candidate_count_at_every_listed_step_count(capsys):
+    assert cl.main(["--candidates", "1,2", "--inference-steps", "8,2", "--calls", "2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    assert [(r["candidates"], r["inference_steps"]) for r in rows] == [(1, 8), (2, 8), (1, 2), (2, 2)]
+    assert rows[0]["x_baseline"] == 1.0
+
+
 def test_bad_arguments_and_an_action_policy_are_one_line_errors(capsys):
     for argv in (["--candidates", "0"], ["--candidates", "x"], ["--calls", "0"],
+                 ["--inference-steps", "0"], ["--inference-steps", "4,x"],
                  ["--checkpoint", "nope.pt"]):
         assert cl.main(argv) == 2
         err = capsys.readouterr().err

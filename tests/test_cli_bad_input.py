@@ -260,6 +260,8 @@ CASES = [
      "--horizon"),
     ("train-frame", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run", "--frame", "table"],
      "--frame"),
+    ("train-goal-world", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
+                          "--goal-condition"], "goal_condition needs frame = 'block'"),
     ("train-out-file", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "{text}"], "not a folder"),
     ("train-nan-demos", ["policy", "train", "--data", "{demos_nan}", "--variant", "dp", "--out", "run"],
      "demo_1/actions holds NaN or inf"),

@@ -148,6 +148,21 @@ def test_the_block_frame_is_recorded_and_fixed_for_the_run_and_trains_in_that_fr
     assert torch.allclose(ck_rel["model"]["relative_gain"], 1.0 / span, rtol=1e-4)
 
 
+def test_the_goal_condition_is_recorded_and_fixed_for_the_run(tmp_path, capsys):
+    _, out, args, ck = _toy_run(tmp_path, "--frame", "block", "--goal-condition")
+    assert ck["policy_config"]["goal_condition"] is True
+    # T_s * 30 + 5 (the frame) + 28 (each keypoint's goal error) condition entries beside the step embedding's 64
+    film = [v for k, v in ck["model"].items() if k.endswith("film.1.weight")]
+    assert len(film) == 8 and all(w.shape[1] == 64 + 93 for w in film)
+    assert _plan_calls(out, capsys) == 2
+    (tmp_path / "plain").mkdir()
+    _, _, args0, ck0 = _toy_run(tmp_path / "plain", "--frame", "block")
+    assert ck0["policy_config"]["goal_condition"] is False
+    capsys.readouterr()
+    assert main(args0 + ["--goal-condition", "--resume"]) == 2
+    assert "goal_condition cannot change" in capsys.readouterr().err
+
+
 def test_relative_states_and_prediction_type_are_recorded_and_fixed_for_the_run(tmp_path, capsys):
     import torch
 

@@ -291,6 +291,13 @@ class PolicyConfig:
             successes either way): ``ours`` 0.350 / 0.331 against 0.270 / 0.274 at steps
             8000 / 10000; the plain MLP 0.35-0.43 against 0.22-0.28. Needs the Push-L layout
             (``state_dim`` 30, pusher at 28) and ``obs_global_cond``.
+        goal_condition: with ``frame = "block"``, the FiLM condition also gets the goal
+            error of the current step in the frame
+            (:func:`policy.pushl.block_frame.goal_features`: each keypoint's offset to the
+            nearer goal tiling, asinh-compressed; 28 numbers). The block frame hides the
+            goal behind the frame's world pose; near the goal the last few units of the
+            insertion are then a small nonlinear function of that pose. Session 20 measures
+            it (``benchmarks/policy_levers.md``).
     """
 
     variant: str = "ours"
@@ -306,6 +313,7 @@ class PolicyConfig:
     relative_states: bool = False
     pusher_relative_cond: bool = False
     frame: str = "world"
+    goal_condition: bool = False
     unet: UNetConfig = field(default_factory=UNetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     inverse: InverseDynamicsConfig = field(default_factory=InverseDynamicsConfig)
@@ -356,6 +364,9 @@ class PolicyConfig:
                                   f"{self.pusher_index}")
             if not self.obs_global_cond:
                 raise ConfigError("frame = 'block' needs obs_global_cond = True (the frame's pose enters that condition)")
+        if self.goal_condition and self.frame != "block":
+            raise ConfigError(f"goal_condition needs frame = 'block' (the goal error is read in the block's frame), "
+                              f"not frame = {self.frame!r}")
         if self.diffusion.num_candidates > 1:
             from policy.pushl.block_frame import KEYPOINT_WIDTH, STATE_WIDTH
 
@@ -378,9 +389,9 @@ class PolicyConfig:
         per_step = self.state_dim + (self.state_dim - 2 if self.pusher_relative_cond else 0)
         if self.frame != "block":
             return self.T_s * per_step
-        from policy.pushl.block_frame import FRAME_FEATURES
+        from policy.pushl.block_frame import FRAME_FEATURES, GOAL_FEATURES
 
-        return self.T_s * per_step + FRAME_FEATURES
+        return self.T_s * per_step + FRAME_FEATURES + (GOAL_FEATURES if self.goal_condition else 0)
 
     @property
     def uses_states(self) -> bool:

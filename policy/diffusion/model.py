@@ -90,7 +90,8 @@ class DiffusionPolicyModel(nn.Module):
         """The FiLM condition from the normalised observation (B, T_s, S): the flattened
         states, and with ``pusher_relative_cond`` each step's other entries minus the
         pusher's entry of the same axis (B, T_s * (2 S - 2)); with ``frame = "block"`` the
-        frame's features (B, 5, :func:`policy.pushl.block_frame.frame_features`) last, so
+        frame's features (B, 5, :func:`policy.pushl.block_frame.frame_features`; with
+        ``goal_condition`` then the goal error, 28 more) last, so
         ``cfg.cond_dim`` entries in all."""
         if not self.cfg.obs_global_cond:
             return None
@@ -236,7 +237,7 @@ class DiffusionPolicyModel(nn.Module):
         else:
             from policy.pushl.block_frame import from_frame_points, states_from_frame, window_to_frame
 
-            obs_f, _, feats, pose, j = window_to_frame(obs_raw)
+            obs_f, _, feats, pose, j = window_to_frame(obs_raw, goal=self.cfg.goal_condition)
             out = self.plan(state_norm.normalize(obs_f), generator, frame=feats, **kw)
             acts = self.readout_actions(out, state_norm, action_norm, readout)
             acts = from_frame_points(acts.double(), pose.double()).to(acts.dtype)

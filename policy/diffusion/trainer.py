@@ -119,11 +119,11 @@ class Trainer:
 
     def _in_frame(self, S: torch.Tensor, A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """World windows (states (B, T_p, S), actions (B, T_p, A)) -> the same in the frame of
-        each window's current step, and the frame features (B, 5) for the condition
-        (``frame = "block"``)."""
+        each window's current step, and the frame features (B, 5, or 33 with
+        ``goal_condition``) for the condition (``frame = "block"``)."""
         from policy.pushl.block_frame import window_to_frame
 
-        return window_to_frame(S, A, current=self.pcfg.T_s - 1)[:3]
+        return window_to_frame(S, A, current=self.pcfg.T_s - 1, goal=self.pcfg.goal_condition)[:3]
 
     def _every_window(self) -> tuple[torch.Tensor, torch.Tensor]:
         """States and actions of every training window, as the model sees them (in their

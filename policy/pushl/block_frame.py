@@ -20,7 +20,11 @@ keypoints x (u, v), then the pusher (u, v)):
 * a state in the frame lists the frame block's keypoints first, then the other block's,
   then the pusher, so the first 14 entries always belong to the block being pushed;
 * :func:`frame_features` hand the frame's own pose to the learner (where the block is
-  and which one it is), so nothing about the goal is lost.
+  and which one it is), so nothing about the goal is lost;
+* :func:`goal_features` (optional, ``PolicyConfig.goal_condition``) hand it the goal error
+  in the frame as well: where the nearer goal tiling puts each keypoint, less where the
+  keypoint is, so the last units of an insertion are read directly, not computed by the
+  network from the frame's world pose.
 
 Torch tensors throughout (the trainer and the runtime call these per batch).
 """
@@ -39,6 +43,12 @@ KEYPOINT_WIDTH = 2 * 2 * N_KEYPOINTS
 STATE_WIDTH = KEYPOINT_WIDTH + 2
 #: Length of :func:`frame_features`.
 FRAME_FEATURES = 5
+#: Length of :func:`goal_features`: one (du, dv) per keypoint of both blocks.
+GOAL_FEATURES = KEYPOINT_WIDTH
+#: Scale (sim units) of the goal error's compression ``asinh(error / GOAL_SCALE)``: linear
+#: within a few units of the goal (a 1-unit error is 0.25), logarithmic far from it (a
+#: 200-unit error is 4.6), so the condition stays O(1) across the table.
+GOAL_SCALE = 4.0
 
 _KP = torch.as_tensor(np.stack([KEYPOINTS[n] for n in BLOCK_NAMES]), dtype=torch.float64)  # (2, K, 2), block frame
 _OUTLINE = [torch.as_tensor(np.asarray(BLOCKS[n].outline), dtype=torch.float64) for n in BLOCK_NAMES]
@@ -130,14 +140,38 @@ def frame_features(j: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
                       (2.0 * j.to(pose.dtype) - 1.0)[:, None]], -1)
 
 
-def window_to_frame(states: torch.Tensor, actions: torch.Tensor | None = None, current: int = -1
+def goal_features(state: torch.Tensor, j: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """The goal error of world states (B, 30) seen from their frames (j (B,), pose (B, 3))
+    -> (B, :data:`GOAL_FEATURES`): for each keypoint (the frame block's 7 first, as in
+    :func:`states_to_frame`), ``asinh((goal - keypoint) / GOAL_SCALE)`` per frame axis,
+    where ``goal`` is where the nearer of the two goal tilings
+    (:data:`policy.pushl.goal_distance.TILING_KEYPOINTS`, the ranking's definition) puts
+    that keypoint. Zero at a filled goal; turning the scene by a half turn about the goal
+    centre leaves it unchanged (the two tilings turn into each other)."""
+    from policy.pushl.goal_distance import TILING_KEYPOINTS
+
+    world = state[:, :STATE_WIDTH].double()
+    kp = world[:, None, :KEYPOINT_WIDTH].reshape(-1, 1, 2 * N_KEYPOINTS, 2)
+    tilings = torch.as_tensor(TILING_KEYPOINTS, dtype=torch.float64)  # (2, 14, 2)
+    nearer = (kp - tilings).norm(dim=-1).mean(-1).argmin(-1)  # (B,), ties: the nominal tiling
+    goal_state = torch.cat([tilings[nearer].flatten(1), world[:, KEYPOINT_WIDTH:]], -1)
+    framed = states_to_frame(torch.stack([world, goal_state], 1), j, pose.double())[..., :KEYPOINT_WIDTH]
+    return torch.asinh((framed[:, 1] - framed[:, 0]) / GOAL_SCALE).to(state.dtype)
+
+
+def window_to_frame(states: torch.Tensor, actions: torch.Tensor | None = None, current: int = -1,
+                    goal: bool = False
                     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor, torch.Tensor, torch.Tensor]:
     """World windows -> the frame of each window's step ``current``.
 
     ``states`` (B, T, 30) and ``actions`` (B, T', 2) or None, sim units. Returns (states in
-    the frame, actions in the frame or None, :func:`frame_features` (B, 5), the frame's pose
-    (B, 3), for :func:`from_frame_points`, and the frame's block index (B,))."""
+    the frame, actions in the frame or None, the condition's features: :func:`frame_features`
+    (B, 5), followed with ``goal`` by :func:`goal_features` of step ``current`` (B, 28), the
+    frame's pose (B, 3), for :func:`from_frame_points`, and the frame's block index (B,))."""
     j, pose = pusher_frame(states[:, current])
     s = states_to_frame(states, j, pose)
     a = None if actions is None else to_frame_points(actions.double(), pose.double()).to(actions.dtype)
-    return s, a, frame_features(j, pose).to(states.dtype), pose, j
+    feats = frame_features(j, pose).to(states.dtype)
+    if goal:
+        feats = torch.cat([feats, goal_features(states[:, current], j, pose)], -1)
+    return s, a, feats, pose, j

@@ -59,6 +59,9 @@ def register(subparsers: Any) -> None:
                    help="see each window from the table (world, default) or from the block nearest the pusher "
                         "(block: states and actions turned into that block's frame, its pose in the condition) "
                         "(new runs only)")
+    p.add_argument("--goal-condition", action="store_true", default=None,
+                   help="with --frame block: also condition on the goal error in the block's frame (each keypoint's "
+                        "offset to the nearer goal tiling) (new runs only)")
     p.add_argument("--inverse-history", type=at.int_in(1, 16, "a number of states"), default=None, metavar="T_H",
                    help="ours: states up to the one acted from that the inverse model reads (T_h; at most T_s; "
                         "default 1: a_t from s_t, s_t+1, s_t+2; 2 adds s_t-1, so the first action's velocity "
@@ -223,6 +226,8 @@ def _train(args: argparse.Namespace) -> int:
         p_over["pusher_relative_cond"] = True
     if args.frame is not None:
         p_over["frame"] = args.frame
+    if args.goal_condition:
+        p_over["goal_condition"] = True
     if args.inverse_history is not None:
         p_over["inverse.T_h"] = args.inverse_history
     for key, attr in (("input_perturbation", "input_perturbation"), ("vlb_weight", "vlb_weight"),
