@@ -119,25 +119,36 @@ def test_the_committed_block_frame_checkpoint_plans_with_candidates():
 
 
 def test_the_shipped_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours.pt (session 19) is ours_block.pt's weights with the sampling it
-    was judged with on validation seeds 5000-5099 written into its config: 8 candidates at
-    temperature 1; the legacy checkpoint keeps one plan at temperature 0.5."""
+    """fixtures/policy/ours.pt (session 20) is the goal-conditioned block-frame ``ours``
+    (``runs/ps200_block_goal_30k``), exported with the sampling it was judged with on
+    validation seeds 5000-5099 written into its config (8 candidates at temperature 1) and
+    the rows it was chosen on; ours_block.pt (shipped in session 19) and the legacy
+    checkpoint keep theirs."""
     from pathlib import Path
 
     from policy.diffusion.checkpoint import load_checkpoint
     from policy.diffusion.runtime import load_policy_from_checkpoint
+    from policy.diffusion.selection import best_row
 
     root = Path(__file__).resolve().parent.parent / "fixtures/policy"
     pol = load_policy_from_checkpoint(root / "ours.pt")
+    assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
     d = pol.cfg.diffusion
     assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
-    data, block = load_checkpoint(root / "ours.pt"), load_checkpoint(root / "ours_block.pt")
-    assert data["selection"]["sampling"] == {"candidates": 8, "temperature": 1.0}
-    assert data["selection"]["seeds"] == list(range(5000, 5100))
-    assert not set(data["selection"]["seeds"]) & set(range(100000, 100050))  # never the test seeds
-    assert sum(r["successes"] for r in data["selection"]["rows"]) == 9
-    for k, v in data["ema"]["model"].items():  # the same network as ours_block.pt
-        assert torch.equal(v, block["ema"]["model"][k]), k
+    sel = load_checkpoint(root / "ours.pt")["selection"]
+    assert sel["sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert sel["seeds"] == list(range(5000, 5100))
+    assert not set(sel["seeds"]) & set(range(100000, 100050))  # never the test seeds
+    # the exported step is the best by validation successes over both halves, then mean score
+    by_step: dict[int, list] = {}
+    for r in sel["rows"]:
+        by_step.setdefault(r["step"], []).append(r)
+    assert all(len(v) == 2 for v in by_step.values())
+    totals = [{"step": k, "success_rate": sum(r["successes"] for r in v) / 100,
+               "mean_score": sum(r["mean_score"] for r in v) / 2} for k, v in by_step.items()]
+    assert best_row(totals)["step"] == sel["step"]
+    block = load_policy_from_checkpoint(root / "ours_block.pt", diffusion={"candidates": 8}).cfg
+    assert block.frame == "block" and not block.goal_condition
     legacy = load_policy_from_checkpoint(root / "ours_legacy.pt").cfg.diffusion
     assert (legacy.num_candidates, legacy.init_noise_temperature) == (1, 0.5)
 

@@ -296,8 +296,11 @@ class PolicyConfig:
             (:func:`policy.pushl.block_frame.goal_features`: each keypoint's offset to the
             nearer goal tiling, asinh-compressed; 28 numbers). The block frame hides the
             goal behind the frame's world pose; near the goal the last few units of the
-            insertion are then a small nonlinear function of that pose. Session 20 measures
-            it (``benchmarks/policy_levers.md``).
+            insertion are then a small nonlinear function of that pose. Measured (session 20,
+            200 demonstrations, 10000 steps, 8 candidates at temperature 1, validation seeds
+            5000-5099; ``benchmarks/policy_levers.md``): 17/100, scores 0.820 / 0.824, against
+            5/100, 0.756 / 0.793 without it; 30000 steps 42/100, 0.865 / 0.820 (without it,
+            session 18: 9/100), the shipped ``fixtures/policy/ours.pt``.
     """
 
     variant: str = "ours"
