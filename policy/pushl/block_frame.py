@@ -148,12 +148,11 @@ def goal_features(state: torch.Tensor, j: torch.Tensor, pose: torch.Tensor) -> t
     (:data:`policy.pushl.goal_distance.TILING_KEYPOINTS`, the ranking's definition) puts
     that keypoint. Zero at a filled goal; turning the scene by a half turn about the goal
     centre leaves it unchanged (the two tilings turn into each other)."""
-    from policy.pushl.goal_distance import TILING_KEYPOINTS
+    from policy.pushl.goal_distance import TILING_KEYPOINTS, tiling_distances
 
     world = state[:, :STATE_WIDTH].double()
-    kp = world[:, None, :KEYPOINT_WIDTH].reshape(-1, 1, 2 * N_KEYPOINTS, 2)
     tilings = torch.as_tensor(TILING_KEYPOINTS, dtype=torch.float64)  # (2, 14, 2)
-    nearer = (kp - tilings).norm(dim=-1).mean(-1).argmin(-1)  # (B,), ties: the nominal tiling
+    nearer = torch.as_tensor(tiling_distances(world[:, :KEYPOINT_WIDTH]).argmin(-1))  # (B,), ties: the nominal one
     goal_state = torch.cat([tilings[nearer].flatten(1), world[:, KEYPOINT_WIDTH:]], -1)
     framed = states_to_frame(torch.stack([world, goal_state], 1), j, pose.double())[..., :KEYPOINT_WIDTH]
     return torch.asinh((framed[:, 1] - framed[:, 0]) / GOAL_SCALE).to(state.dtype)

@@ -31,11 +31,17 @@ TILING_KEYPOINTS: NDArray[np.float64] = np.stack([
 ])
 
 
-def goal_distance(keypoints: ArrayLike | torch.Tensor) -> NDArray[np.float64]:
+def tiling_distances(keypoints: ArrayLike | torch.Tensor) -> NDArray[np.float64]:
     """Keypoints (..., 28) (L0's 7 then L1's 7, (u, v) pairs, world frame, sim units) -> the
-    mean keypoint distance (...,) to the nearer of the two goal tilings, sim units."""
+    mean keypoint distance (..., 2) to each goal tiling of :data:`TILING_KEYPOINTS`, sim units."""
     kp = keypoints.detach().cpu().double().numpy() if isinstance(keypoints, torch.Tensor) else np.asarray(keypoints, float)
     if kp.shape[-1] != 4 * NUM_KEYPOINTS:
         raise ValueError(f"goal_distance: expected (..., {4 * NUM_KEYPOINTS}) keypoints, got shape {kp.shape}")
     pts = kp.reshape(*kp.shape[:-1], 1, 2 * NUM_KEYPOINTS, 2)
-    return np.linalg.norm(pts - TILING_KEYPOINTS, axis=-1).mean(-1).min(-1)
+    return np.linalg.norm(pts - TILING_KEYPOINTS, axis=-1).mean(-1)
+
+
+def goal_distance(keypoints: ArrayLike | torch.Tensor) -> NDArray[np.float64]:
+    """Keypoints (..., 28) (as :func:`tiling_distances`) -> the mean keypoint distance (...,)
+    to the nearer of the two goal tilings, sim units."""
+    return tiling_distances(keypoints).min(-1)
