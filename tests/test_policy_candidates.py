@@ -153,6 +153,26 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     assert (legacy.num_candidates, legacy.init_noise_temperature) == (1, 0.5)
 
 
+def test_the_shipped_dp_sees_what_the_shipped_ours_sees():
+    """fixtures/policy/dp.pt (session 21), the protocol's dp row, is trained on the same data
+    with the same inputs as ours.pt: block frame and goal error in the condition, one plan
+    (dp predicts no states to rank); dp_block.pt (session 20) is the same without the goal."""
+    from pathlib import Path
+
+    from policy.diffusion.checkpoint import load_checkpoint
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    root = Path(__file__).resolve().parent.parent / "fixtures/policy"
+    ours, dp = (load_policy_from_checkpoint(root / n).cfg for n in ("ours.pt", "dp.pt"))
+    assert (dp.variant, dp.frame, dp.goal_condition, dp.diffusion.num_candidates) == ("dp", "block", True, 1)
+    assert dp.cond_dim == ours.cond_dim == 2 * 30 + 5 + 28
+    data = {n: load_checkpoint(root / n)["dataset"] for n in ("ours.pt", "dp.pt")}
+    assert data["dp.pt"]["episodes"] == data["ours.pt"]["episodes"] == 200
+    assert data["dp.pt"]["samples"] == data["ours.pt"]["samples"]
+    block = load_policy_from_checkpoint(root / "dp_block.pt").cfg
+    assert (block.variant, block.frame, block.goal_condition) == ("dp", "block", False)
+
+
 def test_the_policy_benchmark_labels_the_sampling_it_ran():
     """benchmarks/policy.py's sampler column names the candidates and their temperature, so a
     row of the shipped best-of-8 checkpoint is not read as one plan."""
