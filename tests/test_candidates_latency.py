@@ -30,9 +30,16 @@ def test_it_times_every_candidate_count_at_every_listed_step_count(capsys):
     assert rows[0]["x_baseline"] == 1.0
 
 
+def test_it_times_every_row_at_every_listed_thread_count(capsys):
+    assert cl.main(["--candidates", "1,2", "--threads", "1,2", "--calls", "2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    assert [(r["candidates"], r["threads"]) for r in rows] == [(1, 1), (2, 1), (1, 2), (2, 2)]
+
+
 def test_bad_arguments_and_an_action_policy_are_one_line_errors(capsys):
     for argv in (["--candidates", "0"], ["--candidates", "x"], ["--calls", "0"],
                  ["--inference-steps", "0"], ["--inference-steps", "4,x"],
+                 ["--threads", "0"], ["--threads", "two"],
                  ["--checkpoint", "nope.pt"]):
         assert cl.main(argv) == 2
         err = capsys.readouterr().err
