@@ -8,13 +8,13 @@ the baseline) in the same run.
 Every N plans from the same observation windows, interleaved (each window planned by every
 N in turn): the first ``--calls`` planning windows (T_s observations each) of the held-out
 demonstrations, in file order, through
-:class:`policy.diffusion.runtime.DiffusionPolicy` with its traced U-Net, as the closed loop calls it. ``--inference-steps`` times every N at each of the
-listed DDIM step counts as well (default: the checkpoint's own only), and ``--threads`` at
-each listed torch thread count (default 1, the closed loop's; the count is set before every
-call, so the rows stay interleaved); the baseline is the first row, one plan at the first
-step count and thread count. Prints the median and p95 per row; the issue's budget
-is 50 ms per planning call. Run it on a quiet machine: a second CPU-bound process roughly
-doubles the figures.
+:class:`policy.diffusion.runtime.DiffusionPolicy` with its traced U-Net, as the closed loop
+calls it. ``--inference-steps`` times every N at each of the listed DDIM step counts as well
+(default: the checkpoint's own only), and ``--threads`` at each listed torch thread count
+(default 1, the closed loop's; the count is set before every call, so the rows stay
+interleaved); the baseline is the first row, one plan at the first step count and thread
+count. Prints the median and p95 per row; the issue's budget is 50 ms per planning call.
+Run it on a quiet machine: a second CPU-bound process roughly doubles the figures.
 """
 
 from __future__ import annotations
@@ -127,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out, indent=1))
     else:
         print(f"{args.checkpoint}: ms per planning call (budget {BUDGET_MS:g} ms)")
-        print("| candidates | DDIM steps | torch threads | median | p95 | median / first row |\n|---|---|---|---|---|---|")
+        print("| candidates | DDIM steps | torch threads | median | p95 | median / first row |")
+        print("|---|---|---|---|---|---|")
         for i, r in enumerate(rows):
             tag = " (baseline)" if i == 0 else ""
             print(f"| {r['candidates']}{tag} | {r['inference_steps']} | {r['threads']} | {r['ms_median']:.1f} | "
