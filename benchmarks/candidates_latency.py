@@ -48,6 +48,15 @@ def planning_windows(demos: Path, T_s: int, count: int) -> list[np.ndarray]:
     return out
 
 
+def _positive_ints(text: str) -> list[int] | None:
+    """A comma list of integers >= 1 ("1,8,16" -> [1, 8, 16]); None if it is empty or holds anything else."""
+    try:
+        values = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        return None
+    return values if values and min(values) >= 1 else None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", type=Path, default=ROOT / "fixtures/policy/ours.pt")
@@ -61,32 +70,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--temperature", type=float, default=None, help="sampling temperature (default: the checkpoint's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    try:
-        ns = [int(x) for x in args.candidates.split(",") if x.strip()]
-    except ValueError:
-        print(f"candidates_latency: error: --candidates {args.candidates!r}: expected a comma list of integers",
-              file=sys.stderr)
-        return 2
-    if not ns or min(ns) < 1 or args.calls < 1:
-        print("candidates_latency: error: --candidates must be integers >= 1 and --calls >= 1", file=sys.stderr)
-        return 2
-    steps: list[int | None] = [None]
-    if args.inference_steps is not None:
-        try:
-            steps = [int(x) for x in args.inference_steps.split(",") if x.strip()]
-        except ValueError:
-            steps = []
-        if not steps or min(steps) < 1:
-            print(f"candidates_latency: error: --inference-steps {args.inference_steps!r}: expected a comma list of "
-                  "integers >= 1", file=sys.stderr)
+    ns = _positive_ints(args.candidates)
+    steps: list[int | None] | None = [None] if args.inference_steps is None else _positive_ints(args.inference_steps)
+    threads = _positive_ints(args.threads)
+    for flag, value, parsed in (("--candidates", args.candidates, ns), ("--inference-steps", args.inference_steps, steps),
+                                ("--threads", args.threads, threads)):
+        if parsed is None:
+            print(f"candidates_latency: error: {flag} {value!r}: expected a comma list of integers >= 1",
+                  file=sys.stderr)
             return 2
-    try:
-        threads = [int(x) for x in args.threads.split(",") if x.strip()]
-    except ValueError:
-        threads = []
-    if not threads or min(threads) < 1:
-        print(f"candidates_latency: error: --threads {args.threads!r}: expected a comma list of integers >= 1",
-              file=sys.stderr)
+    if args.calls < 1:
+        print(f"candidates_latency: error: --calls {args.calls}: expected an integer >= 1", file=sys.stderr)
         return 2
     for p in (args.checkpoint, args.demos):
         if not p.is_file():
