@@ -55,6 +55,7 @@ class NoiseSchedule:
         self.posterior_mean_coef1 = t(betas * np.sqrt(ac_prev) / (1.0 - ac))
         self.posterior_mean_coef2 = t((1.0 - ac_prev) * np.sqrt(1.0 - betas) / (1.0 - ac))
         self.model_timesteps = torch.as_tensor(self.timestep_map, dtype=torch.long)
+        self._respaced: dict[int, NoiseSchedule] = {}  # built once per step count (every planning call asks)
 
     @classmethod
     def make(cls, name: str, T: int) -> "NoiseSchedule":
@@ -75,11 +76,13 @@ class NoiseSchedule:
             return self
         if num_steps < 1:
             raise ValueError("respaced: num_steps must be >= 1")
-        if num_steps == 1:
-            keep = np.array([self.num_steps - 1])
-        else:
-            keep = np.unique(np.round(np.linspace(0, self.num_steps - 1, num_steps)).astype(int))
-        return NoiseSchedule(self.alphas_cumprod_np[keep], self.timestep_map[keep])
+        if num_steps not in self._respaced:
+            if num_steps == 1:
+                keep = np.array([self.num_steps - 1])
+            else:
+                keep = np.unique(np.round(np.linspace(0, self.num_steps - 1, num_steps)).astype(int))
+            self._respaced[num_steps] = NoiseSchedule(self.alphas_cumprod_np[keep], self.timestep_map[keep])
+        return self._respaced[num_steps]
 
 
 def extract(coef: torch.Tensor, t: torch.Tensor, ndim: int) -> torch.Tensor:
