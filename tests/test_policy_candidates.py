@@ -92,6 +92,90 @@ def test_the_candidate_nearest_the_goal_is_executed(frame):
     assert torch.allclose(acts_n[0], acts[int(np.argmin(dist))].to(acts_n.dtype), atol=1e-5)
 
 
+def _tiny_cut(frame: str, n: int, kept: int, cut_after: int) -> DiffusionPolicyModel:
+    model = _tiny(frame=frame, candidates=n)
+    model.cfg.diffusion = with_sampling(model.cfg.diffusion, kept=kept, cut_after=cut_after)
+    return model
+
+
+class _CountingNet(torch.nn.Module):
+    """Wraps a U-Net and records the batch size of every call."""
+
+    def __init__(self, net: torch.nn.Module) -> None:
+        super().__init__()
+        self.net, self.batches = net, []
+
+    def forward(self, x, t, cond=None):
+        self.batches.append(x.shape[0])
+        return self.net(x, t, cond)
+
+
+@pytest.mark.parametrize("frame", ["world", "block"])
+def test_a_cut_denoises_only_the_kept_candidates_and_runs_the_best_of_them(frame):
+    rs = np.random.RandomState(0)
+    norms = Normalizer.fit(rs.rand(100, 30) * 512), Normalizer.fit(rs.rand(100, 2) * 512)
+    o = [_obs([[200, 150, 0.3], [320, 330, -1.0]], (180, 120)), _obs([[260, 220, 1.1], [150, 380, 0.2]], (300, 90))]
+    obs = torch.as_tensor(np.stack([np.stack([x, x]) for x in o]), dtype=torch.float32)  # 2 observations
+    n, kept, steps = 6, 2, 4
+    full = _tiny_cut(frame, n, 0, 2)
+    cut = _tiny_cut(frame, n, kept, 2)
+    cut.load_state_dict(full.state_dict())
+    net = _CountingNet(cut.unet)
+    acts_cut = cut.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=steps, net=net)
+    assert net.batches == [2 * n, 2 * n, 2 * kept, 2 * kept]  # all 12 for 2 steps, then the 2 x 2 kept
+    assert acts_cut.shape == (2, 4, 2)
+    # kept = n, or a cut at the last step, is no cut: the same actions as without one
+    acts_full = full.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=steps)
+    for k, after in ((n, 2), (kept, steps), (n + 3, 1)):
+        same = _tiny_cut(frame, n, k, after)
+        same.load_state_dict(full.state_dict())
+        assert torch.equal(same.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=steps), acts_full)
+    # the kept plans: each observation's candidates ranked by their predicted x0 after 2 steps
+    record = {}
+    orig = cut.diffusion.p_mean_variance
+
+    def spy(*a, **kw):
+        mean, logvar, x0 = orig(*a, **kw)
+        record.setdefault("x0", []).append(x0.clone())
+        return mean, logvar, x0
+
+    cut.diffusion.p_mean_variance = spy
+    again = cut.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=steps)
+    assert torch.equal(again, acts_cut)
+    x0_at_cut = record["x0"][1]  # (12, T_p, 30), normalised, in the frame
+    if frame == "block":
+        from policy.pushl.block_frame import window_to_frame
+
+        _, _, _, pose, j = window_to_frame(obs.repeat_interleave(n, 0))
+        world = states_from_frame(norms[0].unnormalize(x0_at_cut).double(), j, pose.double())
+    else:
+        world = norms[0].unnormalize(x0_at_cut)
+    d = goal_distance(world[:, -1, :28]).reshape(2, n)
+    final = record["x0"][-1]  # the last step's rows: the kept ones
+    assert final.shape[0] == 2 * kept
+    # the rows that went on are the kept-nearest of each observation: their later x0 continue
+    # those samples, so each kept row's x0 after the next step is nearest its own cut row
+    nxt = record["x0"][2]
+    for b in range(2):
+        chosen = set(np.argsort(d[b], kind="stable")[:kept].tolist())
+        rows = record["x0"][1][b * n:(b + 1) * n]
+        for r in range(kept):
+            near = int(torch.cdist(nxt[b * kept + r].flatten()[None], rows.flatten(1)).argmin())
+            assert near in chosen
+
+
+def test_a_cut_needs_a_whole_number_of_kept_candidates():
+    for bad in (-1, 257, 1.5, True):
+        with pytest.raises(ConfigError, match="candidates_kept"):
+            DiffusionConfig(candidates_kept=bad).validate()
+    for bad in (0, -2, 2.0):
+        with pytest.raises(ConfigError, match="cut_after_steps"):
+            DiffusionConfig(cut_after_steps=bad).validate()
+    assert DiffusionConfig(num_candidates=8, candidates_kept=4).kept_candidates == 4
+    assert DiffusionConfig(num_candidates=2, candidates_kept=4).kept_candidates == 2  # at most all of them
+    assert DiffusionConfig(num_candidates=8).kept_candidates == 8
+
+
 def test_candidates_are_refused_where_no_states_are_predicted_or_out_of_range():
     with pytest.raises(ConfigError, match="variant dp predicts actions only"):
         _tiny("dp", candidates=4)

@@ -329,7 +329,8 @@ def test_eval_sampler_override_cli(run_dir, capsys):
     args = ["policy", "eval", "--checkpoint", str(run_dir / "last.pt"), "--seeds", "5000", "--max-steps", "4", "--json"]
     assert main(args + ["--sampler", "ddim", "--eta", "0.5", "--inference-steps", "3", "--temperature", "1"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["sampling"] == {"sampler": "ddim", "inference_steps": 3, "temperature": 1.0, "eta": 0.5, "candidates": 1}
+    assert res["sampling"] == {"sampler": "ddim", "inference_steps": 3, "temperature": 1.0, "eta": 0.5, "candidates": 1,
+                               "candidates_kept": 1, "cut_after": 4}
     assert main(args + ["--sampler", "ddpm", "--denoise-steps", "5"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["sampling"]["sampler"] == "ddpm" and res["sampling"]["inference_steps"] == 5

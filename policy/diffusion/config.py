@@ -113,6 +113,18 @@ class DiffusionConfig:
             sample, the paper's. Session 18 (validation seeds 5000-5099, the block-frame
             ``ours`` of 30000 steps): 8 candidates at temperature 1 solve 9/100 (scores
             0.808 / 0.821), one plan 1/100 (0.376 / 0.384); ``benchmarks/policy_levers.md``.
+        candidates_kept: with ``num_candidates`` = n > 1, the most of each call's n plans
+            that are denoised to the end (0 = all n, the default; at most n). After ``cut_after_steps``
+            denoising steps the plans are ranked by the goal distance of their predicted
+            clean sequence's last state (the ranking of ``num_candidates``) and only the
+            best ``candidates_kept`` go on, so the later U-Net passes run on a smaller
+            batch; the final choice is among those. Inference only. Session 22
+            (validation seeds 5000-5099, the shipped checkpoint, 8 candidates, 8 DDIM
+            steps): 4 kept after 4 steps solve 41/100 (scores 0.872 / 0.831), all 8 42/100
+            (0.865 / 0.820).
+        cut_after_steps: the denoising steps run on all candidates before the cut
+            (``candidates_kept``); in [1, ``num_inference_steps`` - 1] to have an effect (a
+            cut at or after the last step is no cut).
     """
 
     num_train_timesteps: int = 100
@@ -130,6 +142,15 @@ class DiffusionConfig:
     t0_term: str = "gaussian"
     t0_bin_width: float = 2.0 / 255.0
     num_candidates: int = 1
+    candidates_kept: int = 0
+    cut_after_steps: int = 4
+
+    @property
+    def kept_candidates(self) -> int:
+        """Plans per planning call denoised to the end: ``candidates_kept`` capped at
+        ``num_candidates`` (0 = all)."""
+        n = self.num_candidates
+        return min(self.candidates_kept, n) if self.candidates_kept else n
 
     def validate(self) -> None:
         """Raise :class:`s2r.core.errors.ConfigError` naming the first bad field."""
@@ -156,6 +177,14 @@ class DiffusionConfig:
         if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= MAX_CANDIDATES:
             raise ConfigError(f"diffusion.num_candidates = {v!r}: expected an integer in [1, {MAX_CANDIDATES}] "
                               "(plans sampled per planning call)")
+        v = self.candidates_kept
+        if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= MAX_CANDIDATES:
+            raise ConfigError(f"diffusion.candidates_kept = {v!r}: expected an integer in [0, {MAX_CANDIDATES}] "
+                              "(the most plans denoised to the end; 0 = all)")
+        v = self.cut_after_steps
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ConfigError(f"diffusion.cut_after_steps = {v!r}: expected an integer >= 1 (denoising steps "
+                              "before the candidates are cut)")
         finite("vlb_weight", 0.0, math.inf, hi_open=True)
         finite("init_noise_temperature", 0.0, math.inf, hi_open=True)
         finite("ddim_eta", 0.0, 1.0)
@@ -186,6 +215,8 @@ def with_sampling(
     temperature: float | None = None,
     eta: float | None = None,
     candidates: int | None = None,
+    kept: int | None = None,
+    cut_after: int | None = None,
 ) -> DiffusionConfig:
     """``cfg`` with the inference settings replaced where given (None keeps the config's);
     the training settings are untouched, so any checkpoint can be sampled differently
@@ -199,6 +230,9 @@ def with_sampling(
             own, learned-range posterior variance).
         candidates: plans sampled per call, the one nearest the goal executed (>= 1; see
             :attr:`DiffusionConfig.num_candidates`).
+        kept: candidates denoised to the end (0 = all; see
+            :attr:`DiffusionConfig.candidates_kept`).
+        cut_after: denoising steps before the cut (>= 1).
 
     Raises:
         ConfigError: a value out of range, or ``eta`` for the ddpm sampler.
@@ -216,6 +250,10 @@ def with_sampling(
         over["ddim_eta"] = float(eta)
     if candidates is not None:
         over["num_candidates"] = candidates
+    if kept is not None:
+        over["candidates_kept"] = kept
+    if cut_after is not None:
+        over["cut_after_steps"] = cut_after
     out = dataclasses.replace(cfg, **over)
     out.validate()
     if eta is not None and eta > 0 and out.sampler != "ddim":

@@ -235,11 +235,18 @@ class GaussianDiffusion:
         sampler: str | None = None,
         num_steps: int | None = None,
         temperature: float | None = None,
+        cut_after: int = 0,
+        cut: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Draw x_0 (shape) with DDPM or DDIM on a respaced schedule.
 
         ``known_values`` / ``known_mask`` (broadcastable to ``shape``): entries kept fixed
         (inpainted after every step, so they come back exactly). Defaults come from the config.
+
+        ``cut``: after ``cut_after`` denoising steps (>= 1, and before the last), ``cut`` gets
+        that step's predicted x_0 (B, ...) and returns the rows (long, (B',)) that go on; the
+        later steps run on those rows only (``model_fn`` must then expect them: the caller
+        narrows its own condition), and the result has B' rows.
         """
         cfg = self.cfg
         sampler = sampler or cfg.sampler
@@ -263,6 +270,13 @@ class GaussianDiffusion:
             out = model_fn(x, sched.model_timesteps[kt])
             eps, v = self.split(out, shape[-1])
             mean, logvar, x0 = self.p_mean_variance(sched, eps, v, x, kt, cfg.clip_sample)
+            if cut is not None and k > 0 and sched.num_steps - k == cut_after:
+                rows = cut(x0)
+                x, x0, mean, logvar, kt = x[rows], x0[rows], mean[rows], logvar[rows], kt[rows]
+                if known_values is not None and known_values.shape[0] == B:
+                    known_values = known_values[rows]
+                B = len(rows)
+                shape = (B, *shape[1:])
             if sampler == "ddpm":
                 if k > 0:
                     x = mean + torch.exp(0.5 * logvar) * torch.randn(shape, generator=generator)

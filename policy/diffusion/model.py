@@ -15,7 +15,9 @@ from __future__ import annotations
 
 from typing import Callable
 
+import numpy as np
 import torch
+from numpy.typing import ArrayLike
 from torch import nn
 
 from policy.diffusion.config import PolicyConfig
@@ -173,30 +175,52 @@ class DiffusionPolicyModel(nn.Module):
         temperature: float | None = None,
         net: Callable[..., torch.Tensor] | None = None,
         frame: torch.Tensor | None = None,
+        rank: Callable[[torch.Tensor, torch.Tensor], ArrayLike] | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Normalised observations (B, T_s, S) -> ``actions`` (B, T_a, A) normalised and the
-        raw prediction ``states`` (B, T_p, S) or ``action_seq`` (B, T_p, A).
+        """Normalised observations (B, T_s, S) -> ``actions`` (B', T_a, A) normalised and the
+        raw prediction ``states`` (B', T_p, S) or ``action_seq`` (B', T_p, A); B' = B but
+        with a cut (below), whose kept rows of the batch are then ``rows`` (B',).
 
         ``net``: a stand-in for ``self.unet`` with the same call signature (a traced copy).
         ``frame``: the frame features (B, 5) of a block-frame policy, whose observations
-        are then in that frame (:meth:`plan_actions` does both)."""
+        are then in that frame (:meth:`plan_actions` does both).
+        ``rank``: (normalised predicted states (b, T_p, S), their rows of the batch (b,))
+        -> goal distances (b,); given, with ``diffusion.candidates_kept`` below
+        ``num_candidates`` = n (the batch holds each observation's n candidates adjacent),
+        the candidates are cut to the ``kept_candidates`` nearest the goal after
+        ``diffusion.cut_after_steps`` denoising steps (ties: the first)."""
         cfg = self.cfg
         B = obs.shape[0]
         cond = self._cond(obs, frame)
         unet = net or self.unet
+        live = {"cond": cond, "rows": torch.arange(B)}  # narrowed by the cut
         if cond is None:
             fn = lambda x, tt: unet(x, tt)  # noqa: E731
         else:
-            fn = lambda x, tt: unet(x, tt, cond)  # noqa: E731
+            fn = lambda x, tt: unet(x, tt, live["cond"])  # noqa: E731
         first = cfg.T_s - 1
         if cfg.uses_states:
+            n, kept = cfg.diffusion.num_candidates, cfg.diffusion.kept_candidates
+            cut = None
+            if rank is not None and kept < n:
+                def cut(x0: torch.Tensor) -> torch.Tensor:
+                    d = torch.as_tensor(np.asarray(rank(self.from_diffused(x0, obs), live["rows"]), dtype=float))
+                    best = d.reshape(-1, n).argsort(dim=1, stable=True)[:, :kept]
+                    rows = (best + torch.arange(0, B, n)[:, None]).flatten()
+                    live["rows"] = rows
+                    if cond is not None:
+                        live["cond"] = cond[rows]
+                    return rows
             known = torch.zeros(B, cfg.T_p, cfg.state_dim)
             known[:, : cfg.T_s] = self.to_diffused(obs)
             x = self.diffusion.sample(
-                fn, (B, cfg.T_p, cfg.state_dim), generator, known, self._known_mask(B), sampler, num_steps, temperature
+                fn, (B, cfg.T_p, cfg.state_dim), generator, known, self._known_mask(B), sampler, num_steps, temperature,
+                cut_after=cfg.diffusion.cut_after_steps, cut=cut,
             )
-            states = self.from_diffused(x, obs)
+            states = self.from_diffused(x, obs[live["rows"]])
             out = {"states": states}
+            if len(live["rows"]) < B:
+                out["rows"] = live["rows"]
             out["pusher_next"] = states[:, first + 1 : first + 1 + cfg.T_a, cfg.pusher_index : cfg.pusher_index + 2]
             if self.inverse is not None:
                 win = self.inverse.windows(states)  # window j -> action of step j + T_h - 1
@@ -229,33 +253,47 @@ class DiffusionPolicyModel(nn.Module):
         if n > 1:  # every observation n times, one batch: (B n, T_s, S)
             obs_raw = obs_raw.repeat_interleave(n, dim=0)
         if self.cfg.frame != "block":
-            out = self.plan(state_norm.normalize(obs_raw), generator, **kw)
+            def world(states_n: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+                return state_norm.unnormalize(states_n)
+
+            out = self.plan(state_norm.normalize(obs_raw), generator, rank=self._ranker(world) if n > 1 else None, **kw)
             acts = self.readout_actions(out, state_norm, action_norm, readout)
-            if n == 1:
-                return acts
-            states = state_norm.unnormalize(out["states"])
         else:
             from policy.pushl.block_frame import from_frame_points, states_from_frame, window_to_frame
 
             obs_f, _, feats, pose, j = window_to_frame(obs_raw, goal=self.cfg.goal_condition)
-            out = self.plan(state_norm.normalize(obs_f), generator, frame=feats, **kw)
+
+            def world(states_n: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+                return states_from_frame(state_norm.unnormalize(states_n).double(), j[rows], pose[rows].double())
+
+            out = self.plan(state_norm.normalize(obs_f), generator, frame=feats,
+                            rank=self._ranker(world) if n > 1 else None, **kw)
             acts = self.readout_actions(out, state_norm, action_norm, readout)
-            acts = from_frame_points(acts.double(), pose.double()).to(acts.dtype)
-            if n == 1:
-                return acts
-            states = states_from_frame(state_norm.unnormalize(out["states"]).double(), j, pose.double())
-        return self.best_candidates(acts, states, n)
+            acts = from_frame_points(acts.double(), pose[out.get("rows", slice(None))].double()).to(acts.dtype)
+        if n == 1:
+            return acts
+        rows = out.get("rows", torch.arange(len(obs_raw)))
+        return self.best_candidates(acts, world(out["states"], rows), len(rows) * n // len(obs_raw))
+
+    def _ranker(self, world: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> Callable:
+        """The ``rank`` of :meth:`plan`: normalised predicted states and their rows -> the goal
+        distances (:meth:`final_goal_distance`) of ``world``'s world-frame states."""
+        return lambda states_n, rows: self.final_goal_distance(world(states_n, rows))
+
+    def final_goal_distance(self, states: torch.Tensor) -> np.ndarray:
+        """Predicted world states (B, T, S), sim units -> the goal distance (B,) of each
+        plan's last state (:func:`policy.pushl.goal_distance.goal_distance`, sim units): the
+        one score the candidates are ranked by, at the cut and at the end."""
+        from policy.pushl.goal_distance import goal_distance
+
+        return goal_distance(states[:, -1, : self.cfg.pusher_index])
 
     def best_candidates(self, actions: torch.Tensor, states: torch.Tensor, n: int) -> torch.Tensor:
         """Of ``n`` candidate plans per observation (world frame, sim units: actions (B n, T_a,
         A), predicted states (B n, T_p, S), each observation's n candidates adjacent), the
         actions (B, T_a, A) of the one whose predicted block keypoints at the end of the
-        horizon lie nearest the goal (:func:`policy.pushl.goal_distance.goal_distance`;
-        ties: the first)."""
-        from policy.pushl.goal_distance import goal_distance
-
-        p = self.cfg.pusher_index
-        dist = torch.as_tensor(goal_distance(states[:, -1, :p])).reshape(-1, n)
+        horizon lie nearest the goal (:meth:`final_goal_distance`; ties: the first)."""
+        dist = torch.as_tensor(self.final_goal_distance(states)).reshape(-1, n)
         best = dist.argmin(dim=1)
         return actions.reshape(-1, n, *actions.shape[1:])[torch.arange(len(best)), best]
 

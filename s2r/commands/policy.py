@@ -193,12 +193,17 @@ def _add_sampling_args(p: argparse.ArgumentParser, scope: str) -> None:
     p.add_argument("--candidates", type=at.int_in(1, MAX_CANDIDATES, "a number of plans"), default=None, metavar="N",
                    help="plans sampled per planning call; the one whose predicted blocks end nearest the goal runs "
                         f"(state variants only; default 1); {scope}")
+    p.add_argument("--candidates-kept", type=at.int_in(0, MAX_CANDIDATES, "a number of plans"), default=None,
+                   metavar="K", help="denoise only the K candidates nearest the goal after --cut-after steps "
+                                     f"(0 = all, the default); {scope}")
+    p.add_argument("--cut-after", type=at.positive_int(), default=None, metavar="S",
+                   help=f"denoising steps run on all candidates before the --candidates-kept cut (default 4); {scope}")
 
 
 def _sampling(args: argparse.Namespace) -> dict[str, Any]:
     """The given sampling flags as :func:`policy.diffusion.config.with_sampling` keywords."""
     kw = {"sampler": args.sampler, "num_steps": args.inference_steps, "temperature": args.temperature,
-          "eta": args.eta, "candidates": args.candidates}
+          "eta": args.eta, "candidates": args.candidates, "kept": args.candidates_kept, "cut_after": args.cut_after}
     return {k: v for k, v in kw.items() if v is not None}
 
 
@@ -235,7 +240,8 @@ def _train(args: argparse.Namespace) -> int:
                       ("timestep_sampler", "timestep_sampler"), ("prediction_type", "prediction_type"),
                       ("sampler", "sampler"),
                       ("num_inference_steps", "inference_steps"), ("init_noise_temperature", "temperature"),
-                      ("ddim_eta", "eta"), ("num_candidates", "candidates")):
+                      ("ddim_eta", "eta"), ("num_candidates", "candidates"), ("candidates_kept", "candidates_kept"),
+                      ("cut_after_steps", "cut_after")):
         if getattr(args, attr) is not None:
             p_over[f"diffusion.{key}"] = getattr(args, attr)
     if args.eta and (args.sampler or "ddim") != "ddim":
@@ -272,7 +278,8 @@ def _eval(args: argparse.Namespace) -> int:
     res["action_steps"] = pol.cfg.T_a
     d = pol.cfg.diffusion
     res["sampling"] = {"sampler": d.sampler, "inference_steps": d.num_inference_steps,
-                       "temperature": d.init_noise_temperature, "eta": d.ddim_eta, "candidates": d.num_candidates}
+                       "temperature": d.init_noise_temperature, "eta": d.ddim_eta, "candidates": d.num_candidates,
+                       "candidates_kept": d.kept_candidates, "cut_after": d.cut_after_steps}
     if args.json:
         print_json(res)
     else:
