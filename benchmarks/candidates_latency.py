@@ -3,7 +3,8 @@ plans and runs the one nearest the goal (``--candidates N``), against one plan (
 the baseline) in the same run.
 
     python benchmarks/candidates_latency.py [--checkpoint fixtures/policy/ours.pt]
-        [--candidates 1,8,16] [--inference-steps 8,4] [--threads 1,2] [--calls 200] [--temperature T] [--json]
+        [--candidates 1,8,16,8/4] [--cut-after S] [--inference-steps 8,4] [--threads 1,2] [--calls 200]
+        [--temperature T] [--json]
 
 Every N plans from the same observation windows, interleaved (each window planned by every
 N in turn): the first ``--calls`` planning windows (T_s observations each) of the held-out
@@ -13,7 +14,10 @@ calls it. ``--inference-steps`` times every N at each of the listed DDIM step co
 (default: the checkpoint's own only), and ``--threads`` at each listed torch thread count
 (default 1, the closed loop's; the count is set before every call, so the rows stay
 interleaved); the baseline is the first row, one plan at the first step count and thread
-count. Prints the median and p95 per row; the issue's budget is 50 ms per planning call.
+count. ``N/K`` samples N plans and cuts them to the K nearest the goal after ``--cut-after``
+denoising steps (:attr:`policy.diffusion.config.DiffusionConfig.candidates_kept`; default: the
+checkpoint's step); a plain N denoises all N to the end. Prints the median and p95 per row;
+the issue's budget is 50 ms per planning call.
 Run it on a quiet machine: a second CPU-bound process roughly doubles the figures.
 """
 
@@ -57,11 +61,30 @@ def _positive_ints(text: str) -> list[int] | None:
     return values if values and min(values) >= 1 else None
 
 
+def _candidate_specs(text: str) -> list[tuple[int, int]] | None:
+    """A comma list of N or N/K ("1,8,8/4" -> [(1, 0), (8, 0), (8, 4)]: N plans sampled, K
+    denoised to the end, 0 = all), 1 <= K <= N; None if it is empty or holds anything else."""
+    out: list[tuple[int, int]] = []
+    for tok in (x.strip() for x in text.split(",")):
+        if not tok:
+            continue
+        n_text, slash, k_text = tok.partition("/")
+        n, k = _positive_ints(n_text), _positive_ints(k_text) if slash else [0]
+        if n is None or k is None or len(n) != 1 or len(k) != 1 or k[0] > n[0]:
+            return None
+        out.append((n[0], k[0]))
+    return out or None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", type=Path, default=ROOT / "fixtures/policy/ours.pt")
     ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5")
-    ap.add_argument("--candidates", default="1,8,16", help="comma list of N (1 = the baseline; default 1,8,16)")
+    ap.add_argument("--candidates", default="1,8,16",
+                    help="comma list of N, or N/K for N plans cut to K after --cut-after steps "
+                         "(1 = the baseline; default 1,8,16)")
+    ap.add_argument("--cut-after", type=int, default=None,
+                    help="denoising steps before an N/K row's cut (default: the checkpoint's)")
     ap.add_argument("--inference-steps", default=None,
                     help="comma list of DDIM step counts, each timed with every N (default: the checkpoint's)")
     ap.add_argument("--threads", default="1",
@@ -70,15 +93,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--temperature", type=float, default=None, help="sampling temperature (default: the checkpoint's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    ns = _positive_ints(args.candidates)
+    ns = _candidate_specs(args.candidates)
     steps: list[int | None] | None = [None] if args.inference_steps is None else _positive_ints(args.inference_steps)
     threads = _positive_ints(args.threads)
     for flag, value, parsed in (("--candidates", args.candidates, ns), ("--inference-steps", args.inference_steps, steps),
                                 ("--threads", args.threads, threads)):
         if parsed is None:
-            print(f"candidates_latency: error: {flag} {value!r}: expected a comma list of integers >= 1",
-                  file=sys.stderr)
+            what = "N or N/K with 1 <= K <= N" if flag == "--candidates" else "integers >= 1"
+            print(f"candidates_latency: error: {flag} {value!r}: expected a comma list of {what}", file=sys.stderr)
             return 2
+    if args.cut_after is not None and args.cut_after < 1:
+        print(f"candidates_latency: error: --cut-after {args.cut_after}: expected an integer >= 1", file=sys.stderr)
+        return 2
     if args.calls < 1:
         print(f"candidates_latency: error: --calls {args.calls}: expected an integer >= 1", file=sys.stderr)
         return 2
@@ -92,9 +118,10 @@ def main(argv: list[str] | None = None) -> int:
     from s2r.core.errors import S2RError
 
     policies, combos = [], [(n, k, t) for t in threads for k in steps for n in ns]
-    for n, k, _ in combos:
-        sampling = {"candidates": n, **({} if args.temperature is None else {"temperature": args.temperature}),
-                    **({} if k is None else {"num_steps": k})}
+    for (n, kept), k, _ in combos:
+        sampling = {"candidates": n, "kept": kept, **({} if args.temperature is None else {"temperature": args.temperature}),
+                    **({} if k is None else {"num_steps": k}),
+                    **({} if args.cut_after is None else {"cut_after": args.cut_after})}
         try:
             policies.append(load_policy_from_checkpoint(args.checkpoint, diffusion=sampling))
         except S2RError as exc:
@@ -112,20 +139,23 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             pol.plan(w)
             ms[k].append((time.perf_counter() - t0) * 1000.0)
-    rows = [{"candidates": n, "inference_steps": pol.cfg.diffusion.num_inference_steps, "threads": t, "calls": len(m),
+    rows = [{"candidates": n, "kept": pol.cfg.diffusion.kept_candidates,
+             "cut_after": pol.cfg.diffusion.cut_after_steps if pol.cfg.diffusion.kept_candidates < n else None,
+             "inference_steps": pol.cfg.diffusion.num_inference_steps, "threads": t, "calls": len(m),
              "ms_median": float(np.median(m)), "ms_p95": float(np.percentile(m, 95)),
-             "x_baseline": float(np.median(m) / np.median(ms[0]))} for (n, _, t), pol, m in zip(combos, policies, ms)]
+             "x_baseline": float(np.median(m) / np.median(ms[0]))} for ((n, _), _, t), pol, m in zip(combos, policies, ms)]
     out = {"checkpoint": str(args.checkpoint), "machine": platform.processor() or platform.machine(),
            "budget_ms": BUDGET_MS, "rows": rows}
     if args.json:
         print(json.dumps(out, indent=1))
     else:
         print(f"{args.checkpoint}: ms per planning call (budget {BUDGET_MS:g} ms)")
-        print("| candidates | DDIM steps | torch threads | median | p95 | median / first row |")
-        print("|---|---|---|---|---|---|")
+        print("| candidates | denoised to the end | DDIM steps | torch threads | median | p95 | median / first row |")
+        print("|---|---|---|---|---|---|---|")
         for i, r in enumerate(rows):
             tag = " (baseline)" if i == 0 else ""
-            print(f"| {r['candidates']}{tag} | {r['inference_steps']} | {r['threads']} | {r['ms_median']:.1f} | "
+            cut = "all" if r["cut_after"] is None else f"{r['kept']} after {r['cut_after']} steps"
+            print(f"| {r['candidates']}{tag} | {cut} | {r['inference_steps']} | {r['threads']} | {r['ms_median']:.1f} | "
                   f"{r['ms_p95']:.1f} | {r['x_baseline']:.2f} |")
     return 0
 

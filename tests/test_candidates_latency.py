@@ -36,8 +36,17 @@ def test_it_times_every_row_at_every_listed_thread_count(capsys):
     assert [(r["candidates"], r["threads"]) for r in rows] == [(1, 1), (2, 1), (1, 2), (2, 2)]
 
 
+def test_an_n_over_k_row_cuts_the_candidates(capsys):
+    assert cl.main(["--candidates", "1,4,4/2", "--cut-after", "3", "--calls", "2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    assert [(r["candidates"], r["kept"], r["cut_after"]) for r in rows] == [(1, 1, None), (4, 4, None), (4, 2, 3)]
+    assert cl._candidate_specs("8, 8/4") == [(8, 0), (8, 4)]
+    assert cl._candidate_specs("4/8") is None and cl._candidate_specs("8/0") is None and cl._candidate_specs("8/") is None
+
+
 def test_bad_arguments_and_an_action_policy_are_one_line_errors(capsys):
-    for argv in (["--candidates", "0"], ["--candidates", "x"], ["--calls", "0"],
+    for argv in (["--candidates", "0"], ["--candidates", "x"], ["--calls", "0"], ["--candidates", "4/8"],
+                 ["--cut-after", "0"],
                  ["--inference-steps", "0"], ["--inference-steps", "4,x"],
                  ["--threads", "0"], ["--threads", "two"],
                  ["--checkpoint", "nope.pt"]):
