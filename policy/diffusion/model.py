@@ -257,7 +257,6 @@ class DiffusionPolicyModel(nn.Module):
                 return state_norm.unnormalize(states_n)
 
             out = self.plan(state_norm.normalize(obs_raw), generator, rank=self._ranker(world) if n > 1 else None, **kw)
-            acts = self.readout_actions(out, state_norm, action_norm, readout)
         else:
             from policy.pushl.block_frame import from_frame_points, states_from_frame, window_to_frame
 
@@ -268,11 +267,12 @@ class DiffusionPolicyModel(nn.Module):
 
             out = self.plan(state_norm.normalize(obs_f), generator, frame=feats,
                             rank=self._ranker(world) if n > 1 else None, **kw)
-            acts = self.readout_actions(out, state_norm, action_norm, readout)
-            acts = from_frame_points(acts.double(), pose[out.get("rows", slice(None))].double()).to(acts.dtype)
+        rows = out.get("rows", torch.arange(len(obs_raw)))  # the batch rows planned to the end
+        acts = self.readout_actions(out, state_norm, action_norm, readout)
+        if self.cfg.frame == "block":
+            acts = from_frame_points(acts.double(), pose[rows].double()).to(acts.dtype)
         if n == 1:
             return acts
-        rows = out.get("rows", torch.arange(len(obs_raw)))
         return self.best_candidates(acts, world(out["states"], rows), len(rows) * n // len(obs_raw))
 
     def _ranker(self, world: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> Callable:
