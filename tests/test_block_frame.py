@@ -8,13 +8,14 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from policy.diffusion.config import PolicyConfig, UNetConfig
 from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
 from policy.pushl.block_frame import (
+    _outline_distance,
     block_poses,
     GOAL_FEATURES,
     GOAL_SCALE,
@@ -144,6 +145,11 @@ def test_the_goal_error_is_unchanged_by_a_half_turn_about_the_goal_centre(u0, v0
     s = _state((u0, v0, a0), (u1, v1, a1), (pu, pv))
     c = np.asarray(goal_rectangle_centre(), float)
     turned = torch.as_tensor((2.0 * c - s.numpy().reshape(15, 2)).reshape(30))
+    # a tie (the pusher as near one outline as the other, e.g. blocks drawn on top of each
+    # other) goes to L0, and rounding in the turned copy may break it the other way
+    poses = block_poses(s[None]).double()
+    d = [float(_outline_distance(to_frame_points(s[None, 28:].double(), poses[:, k]), k)) for k in range(2)]
+    assume(abs(d[0] - d[1]) > 1e-6)
     j, pose = pusher_frame(s[None])
     jt, pose_t = pusher_frame(turned[None])
     assert int(j) == int(jt)
