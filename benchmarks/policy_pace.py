@@ -1,0 +1,129 @@
+"""Benchmark: how fast a policy closes in on the Push-L goal, against a baseline (the state
+expert that wrote the demonstrations, by default) on the same seeds in the same run.
+
+    python benchmarks/policy_pace.py [--policy fixtures/policy/ours.pt] [--baseline expert]
+        [--seeds 5000-5029] [--max-steps 500] [--thresholds 80,60,40,20,10] [--json]
+
+Each policy runs every seed (``s2r policy eval``'s episodes: stop on success or after
+``--max-steps``). Per policy it prints the successes, the mean steps of a success, the median
+first step at which the goal distance (mean keypoint distance to the nearer tiling, sim units)
+falls below each threshold (with how many episodes got there), the 4-step intervals that are
+static / better / worse, the goal distance gained and lost per episode, and the pusher's
+median step (:mod:`policy.pushl.pace`). Validation seeds by default: never tune on the test
+seeds 100000-100049.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+NAME = "policy_pace"
+
+
+def _error(message: str) -> int:
+    print(f"{NAME}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _thresholds(text: str) -> tuple[float, ...] | None:
+    """A comma list of finite distances > 0 ("80,40" -> (80.0, 40.0)); None if it is empty or holds anything else."""
+    try:
+        values = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        return None
+    return values if values and all(np.isfinite(v) and v > 0 for v in values) else None
+
+
+def pace_row(spec: str, pol, seeds: list[int], max_steps: int, cfg, progress: bool = True) -> dict:
+    """Run policy ``pol`` (loaded from ``spec``) on ``seeds`` -> its row (:mod:`policy.pushl.pace`)."""
+    from policy.pushl.env import PushLEnv
+    from policy.pushl.evaluate import run_episode
+    from policy.pushl.pace import episode_pace, summarize_pace
+
+    env = PushLEnv()
+    it = seeds
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(seeds, desc=f"pace {Path(spec).name}", unit="ep", dynamic_ncols=True, file=sys.stderr)
+    t0 = time.time()
+    paces, succ_steps = [], []
+    for s in it:
+        r = run_episode(pol, env, seed=s, max_steps=max_steps)
+        paces.append(episode_pace(r.observations, cfg))
+        if r.success:
+            succ_steps.append(r.steps)
+    summary = summarize_pace(paces, cfg)
+    return {"policy": spec, "episodes": len(seeds), "successes": len(succ_steps),
+            "mean_steps_success": float(np.mean(succ_steps)) if succ_steps else None,
+            **summary, "minutes": (time.time() - t0) / 60.0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", default=str(ROOT / "fixtures/policy/ours.pt"),
+                    help="a .pt checkpoint or an expert spec (default: the shipped ours)")
+    ap.add_argument("--baseline", default="expert", help="the policy it is compared with (default: expert)")
+    ap.add_argument("--seeds", default="5000-5029", help="A-B or a comma list (default 5000-5029, validation)")
+    ap.add_argument("--max-steps", type=int, default=500, help="steps per episode (default 500, the protocol's)")
+    ap.add_argument("--thresholds", default="80,60,40,20,10", help="goal distances, sim units (default 80,60,40,20,10)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    from policy.pushl.evaluate import parse_seed_range
+    from policy.pushl.pace import PaceConfig
+    from policy.pushl.policy import is_expert_spec, load_policy
+    from s2r.core.errors import S2RError
+
+    try:
+        seeds = parse_seed_range(args.seeds)
+    except S2RError as exc:
+        return _error(str(exc))
+    if args.max_steps < 1:
+        return _error(f"--max-steps {args.max_steps}: expected an integer >= 1")
+    th = _thresholds(args.thresholds)
+    if th is None:
+        return _error(f"--thresholds {args.thresholds!r}: expected a comma list of finite distances > 0 (sim units)")
+    for flag, spec in (("--baseline", args.baseline), ("--policy", args.policy)):
+        if not is_expert_spec(spec) and not Path(spec).is_file():
+            return _error(f"{flag} {spec}: no such checkpoint (expected a .pt file or an expert spec)")
+    cfg = PaceConfig(thresholds=th)
+    specs, policies = (args.baseline, args.policy), []
+    for spec in specs:  # both loaded before any episode runs
+        try:
+            policies.append(load_policy(spec))
+        except S2RError as exc:
+            return _error(str(exc) if spec in str(exc) else f"{spec}: {exc}")
+    rows = [pace_row(spec, pol, seeds, args.max_steps, cfg, progress=not args.json) for spec, pol in zip(specs, policies)]
+    out = {"seeds": args.seeds, "max_steps": args.max_steps, "thresholds": list(th),
+           "rows": [{**r, "first_below": {str(k): v for k, v in r["first_below"].items()}} for r in rows]}
+    if args.json:
+        print(json.dumps(out, indent=1))
+        return 0
+    print(f"pace on seeds {args.seeds}, {args.max_steps} steps; goal distance in sim units")
+    head = " / ".join(f"{t:g}" for t in th)
+    print(f"| policy | solved | steps per success | first step below {head} (median; reached) "
+          "| 4-step intervals static / better / worse | gained / lost per episode | pusher step |")
+    print("|---|---|---|---|---|---|---|")
+    for i, r in enumerate(rows):
+        tag = " (baseline)" if i == 0 else ""
+        fb = " / ".join("-" if v["median_step"] is None else f"{v['median_step']:.0f} ({v['reached']})"
+                        for v in r["first_below"].values())
+        sps = "-" if r["mean_steps_success"] is None else f"{r['mean_steps_success']:.0f}"
+        print(f"| {r['policy']}{tag} | {r['successes']}/{r['episodes']} | {sps} | {fb} | "
+              f"{100 * r['static']:.0f}% / {100 * r['better']:.0f}% / {100 * r['worse']:.0f}% | "
+              f"{r['gained']:.0f} / {r['lost']:.0f} | {r['pusher_step']:.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
