@@ -34,15 +34,6 @@ def _error(message: str) -> int:
     return 2
 
 
-def _thresholds(text: str) -> tuple[float, ...] | None:
-    """A comma list of finite distances > 0 ("80,40" -> (80.0, 40.0)); None if it is empty or holds anything else."""
-    try:
-        values = tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        return None
-    return values if values and all(np.isfinite(v) and v > 0 for v in values) else None
-
-
 def pace_row(spec: str, pol, seeds: list[int], max_steps: int, cfg, progress: bool = True) -> dict:
     """Run policy ``pol`` (loaded from ``spec``) on ``seeds`` -> its row (:mod:`policy.pushl.pace`)."""
     from policy.pushl.env import PushLEnv
@@ -81,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from policy.pushl.evaluate import parse_seed_range
     from policy.pushl.pace import PaceConfig
-    from policy.pushl.policy import is_expert_spec, load_policy
+    from policy.pushl.policy import load_policy
     from s2r.core.errors import S2RError
 
     try:
@@ -90,27 +81,24 @@ def main(argv: list[str] | None = None) -> int:
         return _error(str(exc))
     if args.max_steps < 1:
         return _error(f"--max-steps {args.max_steps}: expected an integer >= 1")
-    th = _thresholds(args.thresholds)
-    if th is None:
+    try:
+        cfg = PaceConfig(thresholds=tuple(float(x) for x in args.thresholds.split(",") if x.strip()))
+    except ValueError:
         return _error(f"--thresholds {args.thresholds!r}: expected a comma list of finite distances > 0 (sim units)")
-    for flag, spec in (("--baseline", args.baseline), ("--policy", args.policy)):
-        if not is_expert_spec(spec) and not Path(spec).is_file():
-            return _error(f"{flag} {spec}: no such checkpoint (expected a .pt file or an expert spec)")
-    cfg = PaceConfig(thresholds=th)
     specs, policies = (args.baseline, args.policy), []
-    for spec in specs:  # both loaded before any episode runs
+    for flag, spec in zip(("--baseline", "--policy"), specs):  # both loaded before any episode runs
         try:
             policies.append(load_policy(spec))
         except S2RError as exc:
-            return _error(str(exc) if spec in str(exc) else f"{spec}: {exc}")
+            return _error(f"{flag}: {exc}")
     rows = [pace_row(spec, pol, seeds, args.max_steps, cfg, progress=not args.json) for spec, pol in zip(specs, policies)]
-    out = {"seeds": args.seeds, "max_steps": args.max_steps, "thresholds": list(th),
+    out = {"seeds": args.seeds, "max_steps": args.max_steps, "thresholds": list(cfg.thresholds),
            "rows": [{**r, "first_below": {str(k): v for k, v in r["first_below"].items()}} for r in rows]}
     if args.json:
         print(json.dumps(out, indent=1))
         return 0
     print(f"pace on seeds {args.seeds}, {args.max_steps} steps; goal distance in sim units")
-    head = " / ".join(f"{t:g}" for t in th)
+    head = " / ".join(f"{t:g}" for t in cfg.thresholds)
     print(f"| policy | solved | steps per success | first step below {head} (median; reached) "
           "| 4-step intervals static / better / worse | gained / lost per episode | pusher step |")
     print("|---|---|---|---|---|---|---|")

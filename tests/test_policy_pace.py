@@ -23,12 +23,10 @@ import policy_pace as pp  # noqa: E402
 def _episode(offsets: list[float], pusher_step: float = 5.0) -> np.ndarray:
     """Observations whose blocks sit on the nominal tiling shifted by ``offsets[t]`` along u
     (so the goal distance is exactly that offset), the pusher moving ``pusher_step`` along v."""
-    kp = TILING_KEYPOINTS[0].reshape(-1)
     obs = []
     for t, d in enumerate(offsets):
         shifted = (TILING_KEYPOINTS[0] + [d, 0.0]).reshape(-1)
         obs.append(np.concatenate([shifted, [100.0, 100.0 + pusher_step * t]]))
-    assert kp.shape == (28,)
     return np.array(obs)
 
 
