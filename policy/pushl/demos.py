@@ -212,11 +212,13 @@ def generate_demos(
         for seed, res in it:
             arrived += 1
             prefix.add(seed, res)
-            if bar is not None:
-                bar.n = min(episodes, prefix.arrived_successes)
-                bar.set_postfix(tried=arrived, ok=f"{prefix.arrived_successes / arrived:.0%}",
-                                done_up_to=prefix.next_seed - 1)
             n = len(prefix.successes)
+            if bar is not None:
+                # the bar counts the demonstrations kept (successes of the unbroken run of seeds),
+                # so it reaches N when the command is done, not while an earlier seed still runs
+                bar.n = min(episodes, n)
+                bar.set_postfix(tried=arrived, ok=f"{prefix.arrived_successes / arrived:.0%}",
+                                waiting_for=prefix.next_seed)
             if checkpoint_every and n // checkpoint_every > last_checkpoint and n < episodes:
                 last_checkpoint = n // checkpoint_every
                 write_demos(out, prefix.successes, seed_start=seed_start, attempted=prefix.attempted,
