@@ -2,7 +2,8 @@
 expert that wrote the demonstrations, by default) on the same seeds in the same run.
 
     python benchmarks/policy_pace.py [--policy fixtures/policy/ours.pt] [--baseline expert]
-        [--seeds 5000-5029] [--max-steps 500] [--thresholds 80,60,40,20,10] [--json]
+        [--seeds 5000-5029] [--max-steps 500] [--thresholds 80,60,40,20,10]
+        [--candidates N] [--temperature T] [--json]
 
 Each policy runs every seed (``s2r policy eval``'s episodes: stop on success or after
 ``--max-steps``). Per policy it prints the successes, the mean steps of a success, the median
@@ -11,6 +12,11 @@ falls below each threshold (with how many episodes got there), the 4-step interv
 static / better / worse, the goal distance gained and lost per episode, and the pusher's
 median step (:mod:`policy.pushl.pace`). Validation seeds by default: never tune on the test
 seeds 100000-100049.
+
+A checkpoint runs with the sampling in its config: a run's EMA snapshot has the training
+defaults (1 plan at temperature 0.5), the shipped ``ours.pt`` 8 plans at temperature 1. So
+give a snapshot the shipped sampling with ``--candidates 8 --temperature 1`` (as ``s2r policy
+eval`` does); the flags apply to ``--policy`` only.
 """
 
 from __future__ import annotations
@@ -67,12 +73,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="5000-5029", help="A-B or a comma list (default 5000-5029, validation)")
     ap.add_argument("--max-steps", type=int, default=500, help="steps per episode (default 500, the protocol's)")
     ap.add_argument("--thresholds", default="80,60,40,20,10", help="goal distances, sim units (default 80,60,40,20,10)")
+    ap.add_argument("--candidates", default=None, metavar="N",
+                    help="--policy checkpoint: plans sampled per call, best by predicted goal distance (default: its config's)")
+    ap.add_argument("--temperature", default=None, metavar="T",
+                    help="--policy checkpoint: initial-noise temperature (default: its config's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
+    from policy.diffusion.config import MAX_CANDIDATES
     from policy.pushl.evaluate import parse_seed_range
     from policy.pushl.pace import PaceConfig
     from policy.pushl.policy import load_policy
+    from s2r import argtypes as at
     from s2r.core.errors import S2RError
 
     try:
@@ -85,14 +97,23 @@ def main(argv: list[str] | None = None) -> int:
         cfg = PaceConfig(thresholds=tuple(float(x) for x in args.thresholds.split(",") if x.strip()))
     except ValueError:
         return _error(f"--thresholds {args.thresholds!r}: expected a comma list of finite distances > 0 (sim units)")
+    sampling: dict = {}
+    for flag, key, parse, text in (("--candidates", "candidates", at.int_in(1, MAX_CANDIDATES, "a number of plans"),
+                                    args.candidates),
+                                   ("--temperature", "temperature", at.nonneg_float(), args.temperature)):
+        if text is not None:
+            try:
+                sampling[key] = parse(text)
+            except argparse.ArgumentTypeError as exc:
+                return _error(f"{flag}: {exc}")
     specs, policies = (args.baseline, args.policy), []
-    for flag, spec in zip(("--baseline", "--policy"), specs):  # both loaded before any episode runs
+    for flag, spec, kw in zip(("--baseline", "--policy"), specs, ({}, sampling)):  # both loaded before any episode runs
         try:
-            policies.append(load_policy(spec))
+            policies.append(load_policy(spec, diffusion=kw or None))
         except S2RError as exc:
             return _error(f"{flag}: {exc}")
     rows = [pace_row(spec, pol, seeds, args.max_steps, cfg, progress=not args.json) for spec, pol in zip(specs, policies)]
-    out = {"seeds": args.seeds, "max_steps": args.max_steps, "thresholds": list(cfg.thresholds),
+    out = {"seeds": args.seeds, "max_steps": args.max_steps, "thresholds": list(cfg.thresholds), "policy_sampling": sampling,
            "rows": [{**r, "first_below": {str(k): v for k, v in r["first_below"].items()}} for r in rows]}
     if args.json:
         print(json.dumps(out, indent=1))

@@ -88,7 +88,11 @@ def test_the_benchmark_runs_the_baseline_and_the_policy_on_the_same_seeds(capsys
 
 @pytest.mark.parametrize("argv", [["--seeds", "x"], ["--max-steps", "0"], ["--thresholds", "0"], ["--thresholds", "a,b"],
                                   ["--thresholds", "nan"], ["--thresholds", ""], ["--max-steps", "-5"],
-                                  ["--policy", "nope.pt"], ["--baseline", "nope"]])
+                                  ["--policy", "nope.pt"], ["--baseline", "nope"],
+                                  ["--candidates", "0"], ["--candidates", "x"], ["--candidates", "1000"],
+                                  ["--temperature", "-1"], ["--temperature", "nan"],
+                                  ["--policy", "expert", "--candidates", "8"],
+                                  ["--policy", str(ROOT / "fixtures/policy/dp.pt"), "--candidates", "8"]])
 def test_bad_arguments_are_one_line_errors(argv, capsys):
     assert pp.main(argv) == 2
     err = capsys.readouterr().err
@@ -102,3 +106,21 @@ def test_a_checkpoint_that_is_not_one_is_a_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("policy_pace: error:") and str(bad) in err and "cannot be read" in err
     assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_the_sampling_flags_reach_the_policy_checkpoint_only():
+    from policy.pushl.policy import load_policy
+
+    # a run's EMA snapshot samples 1 plan at temperature 0.5 unless told; the flags set it as `policy eval` does
+    d = load_policy(str(ROOT / "fixtures/policy/ours.pt"), diffusion={"candidates": 3, "temperature": 0.7}).cfg.diffusion
+    assert (d.num_candidates, d.init_noise_temperature) == (3, 0.7)
+    d = load_policy(str(ROOT / "fixtures/policy/ours.pt")).cfg.diffusion
+    assert (d.num_candidates, d.init_noise_temperature) == (8, 1.0)  # the shipped config's
+
+
+def test_the_benchmark_reports_the_sampling_it_gave_the_policy(capsys):
+    argv = ["--seeds", "5001", "--max-steps", "4", "--candidates", "2", "--temperature", "1", "--json"]
+    assert pp.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["policy_sampling"] == {"candidates": 2, "temperature": 1.0}
+    assert [r["episodes"] for r in out["rows"]] == [1, 1]

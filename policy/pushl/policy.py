@@ -157,15 +157,21 @@ def is_expert_spec(spec: str) -> bool:
     return str(spec).partition(":")[0] in EXPERTS
 
 
-def load_policy(spec: str, replan_every: int | None = None) -> Policy:
+def load_policy(spec: str, replan_every: int | None = None, diffusion: dict[str, Any] | None = None) -> Policy:
     """A policy from a spec string.
 
     ``"expert"`` / ``"expert-legacy"`` / ``"expert-smoothed"`` -> a scripted expert (:func:`load_expert`, with
     ``replan_every``); a path to a ``.pt`` checkpoint ->
     ``policy.diffusion.load_policy_from_checkpoint(path)`` (``replan_every`` must be None:
-    a checkpoint re-plans every T_a steps).
+    a checkpoint re-plans every T_a steps). ``diffusion``: sampling overrides of a checkpoint
+    (:func:`policy.diffusion.config.with_sampling` keywords, e.g. ``{"candidates": 8,
+    "temperature": 1.0}``; validated, :class:`ConfigError` names the bad field); an expert
+    takes none.
     """
     if is_expert_spec(spec):
+        if diffusion:
+            raise S2RError(f"sampling settings ({', '.join(sorted(diffusion))}) apply to a .pt checkpoint, "
+                           f"not to the scripted expert {spec!r}")
         return load_expert(spec, replan_every)
     if replan_every is not None:
         raise S2RError(f"--replan-every applies to the scripted experts ({', '.join(EXPERTS)}), "
@@ -181,5 +187,5 @@ def load_policy(spec: str, replan_every: int | None = None) -> Policy:
                 f"cannot load checkpoint {path}: policy.diffusion.load_policy_from_checkpoint "
                 f"is not available ({exc})"
             ) from exc
-        return load_policy_from_checkpoint(str(path))
+        return load_policy_from_checkpoint(str(path), **({"diffusion": dict(diffusion)} if diffusion else {}))
     raise S2RError(f"unknown policy {spec!r}: expected one of {', '.join(EXPERTS)} or a path to a .pt checkpoint")
