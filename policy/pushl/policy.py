@@ -187,5 +187,5 @@ def load_policy(spec: str, replan_every: int | None = None, diffusion: dict[str,
                 f"cannot load checkpoint {path}: policy.diffusion.load_policy_from_checkpoint "
                 f"is not available ({exc})"
             ) from exc
-        return load_policy_from_checkpoint(str(path), **({"diffusion": dict(diffusion)} if diffusion else {}))
+        return load_policy_from_checkpoint(str(path), diffusion=dict(diffusion) if diffusion else None)
     raise S2RError(f"unknown policy {spec!r}: expected one of {', '.join(EXPERTS)} or a path to a .pt checkpoint")
