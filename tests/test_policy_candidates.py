@@ -203,11 +203,13 @@ def test_the_committed_block_frame_checkpoint_plans_with_candidates():
 
 
 def test_the_shipped_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours.pt (session 20) is the goal-conditioned block-frame ``ours``
-    (``runs/ps200_block_goal_30k``), exported with the sampling it was judged with on
-    validation seeds 5000-5099 written into its config (8 candidates at temperature 1) and
-    the rows it was chosen on; ours_block.pt (shipped in session 19) and the legacy
-    checkpoint keep theirs."""
+    """fixtures/policy/ours.pt (session 26) is the goal-conditioned block-frame ``ours``
+    trained with ``--seed 2`` (``runs/ps200_block_goal_30k_s2``, step 20000), exported with
+    the sampling it was judged with (8 candidates at temperature 1) written into its config
+    and the rows it was chosen on: a screen of six snapshots (training seeds 0-2, steps 20000
+    and 30000) on validation seeds 5000-5099, then the screen's best against the checkpoint
+    shipped before it (``ours_seed0.pt``, session 20) on fresh validation seeds 5100-5199.
+    ours_seed0.pt, ours_block.pt (shipped in session 19) and the legacy checkpoint keep theirs."""
     from pathlib import Path
 
     from policy.diffusion.checkpoint import load_checkpoint
@@ -219,18 +221,29 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
     d = pol.cfg.diffusion
     assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
-    sel = load_checkpoint(root / "ours.pt")["selection"]
+    ck = load_checkpoint(root / "ours.pt")
+    sel = ck["selection"]
     assert sel["sampling"] == {"candidates": 8, "temperature": 1.0}
-    assert sel["seeds"] == list(range(5000, 5100))
+    assert sel["seeds"] == list(range(5000, 5200))
     assert not set(sel["seeds"]) & set(range(100000, 100050))  # never the test seeds
-    # the exported step is the best by validation successes over both halves, then mean score
-    by_step: dict[int, list] = {}
-    for r in sel["rows"]:
-        by_step.setdefault(r["step"], []).append(r)
-    assert all(len(v) == 2 for v in by_step.values())
-    totals = [{"step": k, "success_rate": sum(r["successes"] for r in v) / 100,
-               "mean_score": sum(r["mean_score"] for r in v) / 2} for k, v in by_step.items()]
-    assert best_row(totals)["step"] == sel["step"]
+    assert (sel["step"], ck["step"], ck["train_config"]["seed"]) == (20000, 20000, 2)
+
+    screen = [r for r in sel["rows"] if r["stage"] == "screen"]
+    confirm = {r["role"]: r for r in sel["rows"] if r["stage"] == "confirm"}
+    assert len(screen) == 6 and {(r["train_seed"], r["step"]) for r in screen} == {(k, s) for k in (0, 1, 2) for s in (20000, 30000)}
+    assert all(r["episodes"] == 100 and r["seeds"] == "5000-5099" for r in screen)
+    # each row is its two halves of 50 seeds
+    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
+    # the screen's best by validation successes, then mean score, is the exported snapshot ...
+    best = best_row(screen)
+    assert (best["train_seed"], best["step"], best["successes"]) == (2, 20000, 51)
+    assert ck["exported_from"] == best["path"] == confirm["challenger"]["path"]
+    # ... and it beats the previously shipped snapshot on seeds the screen did not see
+    assert confirm["challenger"]["seeds"] == confirm["incumbent"]["seeds"] == "5100-5199"
+    assert (confirm["challenger"]["successes"], confirm["incumbent"]["successes"]) == (47, 39)
+    assert (confirm["incumbent"]["train_seed"], confirm["incumbent"]["step"]) == (0, 30000)
+    seed0 = load_checkpoint(root / "ours_seed0.pt")
+    assert (seed0["step"], seed0["selection"]["step"], seed0["train_config"]["seed"]) == (30000, 30000, 0)
     block = load_policy_from_checkpoint(root / "ours_block.pt", diffusion={"candidates": 8}).cfg
     assert block.frame == "block" and not block.goal_condition
     legacy = load_policy_from_checkpoint(root / "ours_legacy.pt").cfg.diffusion

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from policy.diffusion import selection
-from policy.diffusion.checkpoint import load_checkpoint, save_checkpoint
+from policy.diffusion.checkpoint import export_checkpoint, load_checkpoint, save_checkpoint
 from policy.diffusion.config import (
     DiffusionConfig,
     InverseDynamicsConfig,
@@ -384,7 +384,81 @@ def test_select_picks_and_exports_the_best_on_a_fake_evaluator(run_dir, tmp_path
     # the table
     assert main(["policy", "select", "--run", str(run_dir), "--seeds", "1000"]) == 0
     table = capsys.readouterr().out.splitlines()
-    assert table[0].split() == ["step", "success", "score", "file"] and "<- best" in table[2]
+    assert table[0].split() == ["stage", "step", "success", "score", "file"] and "<- best" in table[2]
+
+
+def _two_runs(run_dir: Path, tmp_path: Path) -> tuple[Path, Path]:
+    """run_dir and a copy of it (a second training seed, as far as selection can tell)."""
+    import shutil
+
+    other = tmp_path / "run_s1"
+    shutil.copytree(run_dir, other)
+    return run_dir, other
+
+
+def _fake_rows(monkeypatch, scores, calls):
+    """Replace the rollouts: ``scores[(run folder name, step, first seed)]`` = (success rate, mean score)."""
+    def fake(snap, seeds, max_steps, sampling, progress=False):
+        calls.append((snap.path.parent.name, snap.step, seeds[0], len(seeds)))
+        sr, ms = scores[(snap.path.parent.name, snap.step, seeds[0])]
+        return {"step": snap.step, "path": str(snap.path), "train_seed": 0, "successes": round(sr * len(seeds)),
+                "success_rate": sr, "mean_score": ms, "episodes": len(seeds), "mean_steps": 1.0}
+
+    monkeypatch.setattr(selection, "evaluate_snapshot", fake)
+
+
+def test_select_screens_runs_then_confirms_against_the_incumbent(run_dir, tmp_path, monkeypatch, capsys):
+    """Two runs at steps 2 and 6 screened on 1000-1003; the best (run_s1, step 6) beats the
+    incumbent on the fresh seeds 1004-1007 and is exported with every row and both stages' seeds."""
+    a, b = _two_runs(run_dir, tmp_path)
+    incumbent = tmp_path / "shipped.pt"
+    export_checkpoint(a / "ema_0000004.pt", incumbent)
+    calls: list = []
+    screen = {(a.name, 2, 1000): (0.25, 0.9), (a.name, 6, 1000): (0.5, 0.7),
+              (b.name, 2, 1000): (0.5, 0.6), (b.name, 6, 1000): (0.5, 0.8)}
+    # on the fresh seeds the challenger has more successes (a lower score does not matter)
+    _fake_rows(monkeypatch, {**screen, (b.name, 6, 1004): (0.75, 0.8), (incumbent.parent.name, 4, 1004): (0.5, 0.99)}, calls)
+    out = tmp_path / "best.pt"
+    assert main(["policy", "select", "--run", str(a), "--run", str(b), "--steps", "2,6", "--seeds", "1000-1003",
+                 "--confirm-seeds", "1004-1007", "--against", str(incumbent), "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [(Path(r["path"]).parent.name, r["step"]) for r in res["rows"]] == [(a.name, 2), (b.name, 2), (a.name, 6), (b.name, 6)]
+    assert (Path(res["best"]["path"]).parent.name, res["best"]["step"]) == (b.name, 6)  # 0.5, then score 0.8 > 0.7
+    assert not res["kept_incumbent"] and res["chosen"]["successes"] == 3 and res["chosen"]["role"] == "challenger"
+    assert sorted(c[2] for c in calls) == [1000] * 4 + [1004] * 2  # the screen, then two on the fresh seeds
+    sel = load_checkpoint(out)["selection"]
+    assert sel["seeds"] == list(range(1000, 1008)) and sel["step"] == 6
+    assert [r["stage"] for r in sel["rows"]] == ["screen"] * 4 + ["confirm"] * 2
+    assert load_checkpoint(out)["exported_from"] == str(b / "ema_0000006.pt")
+
+
+def test_select_keeps_the_incumbent_on_a_tie(run_dir, tmp_path, monkeypatch, capsys):
+    a, b = _two_runs(run_dir, tmp_path)
+    incumbent = tmp_path / "shipped.pt"
+    export_checkpoint(a / "ema_0000004.pt", incumbent)
+    _fake_rows(monkeypatch, {(a.name, 6, 1000): (0.5, 0.7), (b.name, 6, 1000): (0.25, 0.9),
+                             (a.name, 6, 1004): (0.5, 0.8), (incumbent.parent.name, 4, 1004): (0.5, 0.8)}, [])
+    out = tmp_path / "best.pt"
+    assert main(["policy", "select", "--run", str(a), "--run", str(b), "--steps", "6", "--seeds", "1000-1003",
+                 "--confirm-seeds", "1004-1007", "--against", str(incumbent), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "kept " + str(incumbent) in captured.err and "nothing exported" in captured.err
+    assert not out.exists()  # a tie is no win: nothing replaces the incumbent
+    lines = captured.out.splitlines()
+    assert lines[-1].split()[:2] == ["confirm", "4"] and "<- chosen" in lines[-1]
+
+
+def test_select_confirmation_inputs_are_checked(run_dir, tmp_path):
+    with pytest.raises(S2RError, match="share 2 seed"):
+        selection.check_fresh_seeds([1000, 1001, 1002], [1001, 1002, 1003])
+    assert selection.check_fresh_seeds([1000], [1001, 1002]) == [1001, 1002]
+    with pytest.raises(S2RError, match="test seed"):
+        selection.check_fresh_seeds([1000], [100000])
+    with pytest.raises(S2RError, match=r"no snapshot at step\(s\) 5, 7 \(it has 2, 4, 6\)"):
+        selection.list_snapshots(run_dir, [2, 5, 7])
+    assert [s.step for s in selection.list_snapshots(run_dir, [6, 2])] == [2, 6]
+    with pytest.raises(S2RError, match="is the screen's best itself"):
+        selection.confirm_best({"step": 6, "path": str(run_dir / "ema_0000006.pt")}, run_dir / "ema_0000006.pt", [1004])
 
 
 def test_select_end_to_end(run_dir, tmp_path, capsys):
@@ -399,6 +473,16 @@ def test_select_end_to_end(run_dir, tmp_path, capsys):
         assert out.is_file() and load_checkpoint(out)["step"] == res["best"]["step"]
     assert [r["step"] for r in outs[0]["rows"]] == [2, 4, 6]
     assert outs[0]["rows"] == outs[1]["rows"] and all(r["episodes"] == 1 for r in outs[0]["rows"])
+    # a real confirmation: the screen's best against an incumbent on one fresh seed
+    out = tmp_path / "confirmed.pt"
+    assert main(["policy", "select", "--run", str(run_dir), "--steps", "2,6", "--seeds", "5000", "--max-steps", "4",
+                 "--confirm-seeds", "5001", "--against", str(tmp_path / "best1.pt"), "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    roles = {r["role"]: r for r in res["confirm_rows"]}
+    assert set(roles) == {"challenger", "incumbent"} and all(r["episodes"] == 1 for r in res["confirm_rows"])
+    won = (roles["challenger"]["success_rate"], roles["challenger"]["mean_score"]) > (
+        roles["incumbent"]["success_rate"], roles["incumbent"]["mean_score"])
+    assert res["kept_incumbent"] is (not won) and out.is_file() is won
 
 
 def test_select_with_candidates_exports_them(run_dir, tmp_path, capsys):

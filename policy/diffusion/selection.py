@@ -8,6 +8,12 @@ Push-L evaluator) on the same seeds; the best has the highest success rate, then
 highest mean score, then the later step (a deterministic tie-break: the longer-trained
 weights). The test seeds (:data:`policy.pushl.evaluate.TEST_SEEDS`) are refused: choosing
 on them would leak the test set into the result.
+
+Several runs (training seeds of one configuration) can be screened together, optionally
+only at some steps (:func:`list_snapshots` ``steps``). The best of many noisy candidates is
+biased upward on the seeds it won on, so :func:`confirm_best` judges it again on fresh
+validation seeds against an incumbent (the shipped checkpoint): the challenger must win
+there (more successes, then a higher mean score; a tie keeps the incumbent).
 """
 
 from __future__ import annotations
@@ -39,12 +45,13 @@ def check_validation_seeds(seeds: Sequence[int]) -> list[int]:
     return refuse_test_seeds(seeds, "choosing a checkpoint", "validation seeds (e.g. 5000-5019)")
 
 
-def list_snapshots(run_dir: str | Path) -> list[Snapshot]:
+def list_snapshots(run_dir: str | Path, steps: Sequence[int] | None = None) -> list[Snapshot]:
     """The run's candidates by step: every ``ema_<step>.pt`` and ``last.pt`` (its step read
-    from the file, dropped when a snapshot has the same step).
+    from the file, dropped when a snapshot has the same step); with ``steps``, only those
+    training steps.
 
     Raises:
-        S2RError: not a folder, or no candidate in it.
+        S2RError: not a folder, no candidate in it, or a wanted step missing.
     """
     from policy.diffusion.checkpoint import load_checkpoint
 
@@ -58,24 +65,35 @@ def list_snapshots(run_dir: str | Path) -> list[Snapshot]:
         snaps.setdefault(step, last)
     if not snaps:
         raise S2RError(f"--run {run}: no ema_<step>.pt or last.pt in it (nothing to select from)")
+    if steps is not None:
+        missing = sorted(set(steps) - set(snaps))
+        if missing:
+            raise S2RError(f"--run {run}: no snapshot at step(s) {', '.join(map(str, missing))} "
+                           f"(it has {', '.join(map(str, sorted(snaps)))})")
+        snaps = {k: v for k, v in snaps.items() if k in set(steps)}
     return [Snapshot(step, path) for step, path in sorted(snaps.items())]
 
 
 def evaluate_snapshot(snap: Snapshot, seeds: Sequence[int], max_steps: int, sampling: dict[str, Any],
                       progress: bool = False) -> dict[str, Any]:
     """Roll out one candidate's EMA weights on ``seeds`` (episodes of at most ``max_steps``
-    control steps); a row ``{step, path, success_rate, mean_score, episodes, mean_steps}``.
+    control steps); a row ``{step, path, train_seed, successes, success_rate, mean_score, episodes,
+    mean_steps}`` (``train_seed``: the run's ``--seed`` from its checkpoint, None if unrecorded).
 
     ``sampling``: keyword overrides of :func:`policy.diffusion.runtime.load_policy_from_checkpoint`
     (``diffusion``: a dict for :func:`policy.diffusion.config.with_sampling`)."""
+    from policy.diffusion.checkpoint import load_checkpoint
     from policy.diffusion.evaluation import evaluate_with_latency
     from policy.diffusion.runtime import load_policy_from_checkpoint
 
+    seed = (load_checkpoint(snap.path).get("train_config") or {}).get("seed")
     pol = load_policy_from_checkpoint(snap.path, **sampling)
     res = evaluate_with_latency(pol, list(seeds), max_steps=max_steps, progress=progress)
     return {
         "step": snap.step,
         "path": str(snap.path),
+        "train_seed": None if seed is None else int(seed),
+        "successes": int(round(float(res["success_rate"]) * int(res["episodes"]))),
         "success_rate": float(res["success_rate"]),
         "mean_score": float(res["mean_score"]),
         "episodes": int(res["episodes"]),
@@ -143,7 +161,45 @@ def evaluate_snapshots(
     finally:
         if bar is not None:
             bar.close()
-    return sorted(rows, key=lambda r: r["step"])
+    return sorted(rows, key=lambda r: (r["step"], r["path"]))
+
+
+def check_fresh_seeds(screen: Sequence[int], confirm: Sequence[int]) -> list[int]:
+    """``confirm`` as a list of validation seeds none of which is in ``screen``, or
+    :class:`S2RError`: a confirmation on seeds the screen already used is not fresh."""
+    confirm = check_validation_seeds(confirm)
+    shared = sorted(set(screen) & set(confirm))
+    if shared:
+        raise S2RError(f"--confirm-seeds share {len(shared)} seed(s) with --seeds (first {shared[0]}); "
+                       "expected validation seeds the screen did not use (e.g. the next 100)")
+    return confirm
+
+
+def confirm_best(best: dict[str, Any], incumbent: str | Path | None, seeds: Sequence[int], max_steps: int = 500,
+                 sampling: dict[str, Any] | None = None, workers: int = 1, progress: bool = True
+                 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Judge the screen's ``best`` row again on fresh ``seeds``, beside ``incumbent`` (a
+    checkpoint, sampled with the same ``sampling``; None: the challenger alone, which then
+    wins). Returns (the winning confirmation row, both rows); the challenger wins only with
+    more successes, or as many and a higher mean score: a tie keeps the incumbent."""
+    snaps = [Snapshot(int(best["step"]), Path(best["path"]))]
+    if incumbent is not None:
+        from policy.diffusion.checkpoint import load_checkpoint
+        from s2r.argtypes import same_file
+
+        if same_file(best["path"], incumbent):
+            raise S2RError(f"--against {incumbent} is the screen's best itself; nothing to confirm it against")
+
+        snaps.append(Snapshot(int(load_checkpoint(incumbent).get("step", -1)), Path(incumbent)))
+    rows = evaluate_snapshots(snaps, seeds, max_steps, sampling, workers=min(workers, len(snaps)), progress=progress)
+    by_path = {r["path"]: dict(r, role="incumbent" if incumbent is not None and r["path"] == str(Path(incumbent)) else "challenger")
+               for r in rows}
+    challenger = by_path[str(best["path"])]
+    if incumbent is None:
+        return challenger, [challenger]
+    champ = by_path[str(Path(incumbent))]
+    won = (challenger["success_rate"], challenger["mean_score"]) > (champ["success_rate"], champ["mean_score"])
+    return (challenger if won else champ), [challenger, champ]
 
 
 def export_selected(row: dict[str, Any], out: str | Path, seeds: Sequence[int], max_steps: int,

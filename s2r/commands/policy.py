@@ -154,9 +154,19 @@ def register(subparsers: Any) -> None:
     c.set_defaults(func=_collect)
 
     c = sub.add_parser("select", help="Pick a run's best EMA snapshot by closed-loop rollouts on validation seeds.")
-    c.add_argument("--run", required=True, help="a `policy train --out` folder (its ema_<step>.pt and last.pt)")
+    c.add_argument("--run", required=True, action="append",
+                   help="a `policy train --out` folder (its ema_<step>.pt and last.pt); repeat it to screen "
+                        "several runs (e.g. training seeds of one configuration) together")
+    c.add_argument("--steps", type=at.int_list(0, None, "training steps >= 0"), default=None,
+                   help="only the snapshots at these training steps, e.g. 20000,30000 (default: every one)")
     c.add_argument("--seeds", required=True,
                    help="validation seeds A-B or a comma list (the test seeds 100000-100049 are refused)")
+    c.add_argument("--confirm-seeds", default=None,
+                   help="fresh validation seeds (none of --seeds): the screen's best is judged again on them, "
+                        "against --against if given, and exported only if it wins there")
+    c.add_argument("--against", default=None,
+                   help="with --confirm-seeds: the incumbent checkpoint (e.g. the shipped fixtures/policy/ours.pt); "
+                        "the screen's best must beat it on --confirm-seeds (a tie keeps the incumbent)")
     c.add_argument("--max-steps", type=at.positive_int(), default=500, help="step limit per episode (default 500)")
     c.add_argument("--workers", type=at.int_in(1, 256, "a number of processes"), default=1,
                    help="candidates evaluated in parallel, one process each (default 1)")
@@ -324,30 +334,60 @@ def _collect(args: argparse.Namespace) -> int:
 def _select(args: argparse.Namespace) -> int:
     from policy.diffusion.checkpoint import load_checkpoint
     from policy.diffusion.runtime import sampled_config
-    from policy.diffusion.selection import best_row, check_validation_seeds, evaluate_snapshots, export_selected, list_snapshots
+    from policy.diffusion.selection import (best_row, check_fresh_seeds, check_validation_seeds, confirm_best,
+                                            evaluate_snapshots, export_selected, list_snapshots)
     from policy.pushl.evaluate import parse_seed_range
     from s2r.argtypes import same_file
 
     seeds = check_validation_seeds(parse_seed_range(args.seeds))
-    snaps = list_snapshots(args.run)
-    if args.out is not None and any(same_file(s.path, args.out) for s in snaps):
-        raise S2RError(f"--out {args.out} is one of the run's checkpoints; choose another output file")
+    confirm_seeds = check_fresh_seeds(seeds, parse_seed_range(args.confirm_seeds)) if args.confirm_seeds else None
+    if args.against is not None:
+        if confirm_seeds is None:
+            raise S2RError("--against needs --confirm-seeds (the incumbent is judged on the fresh seeds only)")
+        if not Path(args.against).is_file():
+            raise S2RError(f"--against {args.against}: no such checkpoint file (expected a .pt, e.g. fixtures/policy/ours.pt)")
+    snaps = [s for run in args.run for s in list_snapshots(run, args.steps)]
+    if args.out is not None:
+        for path in [s.path for s in snaps] + ([Path(args.against)] if args.against else []):
+            if same_file(path, args.out):
+                raise S2RError(f"--out {args.out} is one of the candidates' checkpoints; choose another output file")
     diffusion = _sampling(args)
     sampled_config(load_checkpoint(snaps[0].path), diffusion)  # refused before any rollout (e.g. --candidates on dp)
-    print(f"select: {len(snaps)} candidates x {len(seeds)} seeds ({args.max_steps} steps max)", file=sys.stderr)
-    rows = evaluate_snapshots(snaps, seeds, args.max_steps, {"diffusion": diffusion}, workers=args.workers)
+    print(f"select: {len(snaps)} candidates from {len(args.run)} run(s) x {len(seeds)} seeds "
+          f"({args.max_steps} steps max)", file=sys.stderr)
+    rows = [dict(r, stage="screen") for r in
+            evaluate_snapshots(snaps, seeds, args.max_steps, {"diffusion": diffusion}, workers=args.workers)]
     best = best_row(rows)
-    out = export_selected(best, args.out, seeds, args.max_steps, diffusion, rows) if args.out else None
+    chosen, confirm_rows = best, []
+    if confirm_seeds is not None:
+        print(f"confirm: the screen's best (step {best['step']}, {best['path']}) on {len(confirm_seeds)} fresh seeds"
+              + (f" against {args.against}" if args.against else ""), file=sys.stderr)
+        chosen, confirm_rows = confirm_best(best, args.against, confirm_seeds, args.max_steps, {"diffusion": diffusion},
+                                            workers=args.workers)
+        confirm_rows = [dict(r, stage="confirm") for r in confirm_rows]
+        chosen = dict(chosen, stage="confirm")
+    kept = confirm_seeds is not None and chosen.get("role") == "incumbent"
+    all_seeds = seeds + (confirm_seeds or [])
+    out = None
+    if args.out and not kept:
+        out = export_selected(chosen, args.out, all_seeds, args.max_steps, diffusion, rows + confirm_rows)
     if args.json:
-        print_json({"rows": rows, "best": best, "out": str(out) if out else None, "seeds": [seeds[0], seeds[-1]],
-                    "episodes": len(seeds), "max_steps": args.max_steps, "sampling": diffusion})
+        print_json({"rows": rows, "best": best, "confirm_rows": confirm_rows, "chosen": chosen,
+                    "kept_incumbent": kept, "out": str(out) if out else None, "seeds": [seeds[0], seeds[-1]],
+                    "episodes": len(seeds), "confirm_seeds": [confirm_seeds[0], confirm_seeds[-1]] if confirm_seeds else None,
+                    "max_steps": args.max_steps, "sampling": diffusion})
     else:
-        print(f"{'step':>8}  {'success':>7}  {'score':>6}  file")
-        for r in rows:
-            mark = "  <- best" if r is best else ""
-            print(f"{r['step']:>8}  {r['success_rate']:>7.3f}  {r['mean_score']:>6.3f}  {Path(r['path']).name}{mark}")
+        many = len(args.run) > 1
+        print(f"{'stage':>7}  {'step':>8}  {'success':>7}  {'score':>6}  file")
+        for r in rows + confirm_rows:
+            mark = "  <- best" if r is best else ("  <- chosen" if r["stage"] == "confirm" and r["path"] == chosen["path"] else "")
+            name = str(Path(r["path"]).relative_to(Path(r["path"]).parent.parent)) if many else Path(r["path"]).name
+            print(f"{r['stage']:>7}  {r['step']:>8}  {r['success_rate']:>7.3f}  {r['mean_score']:>6.3f}  {name}{mark}")
+        if kept:
+            print(f"kept {args.against}: the screen's best did not beat it on --confirm-seeds; nothing exported",
+                  file=sys.stderr)
         if out:
-            print(f"wrote {out} (step {best['step']})", file=sys.stderr)
+            print(f"wrote {out} (step {chosen['step']} of {chosen['path']})", file=sys.stderr)
     return 0
 
 
