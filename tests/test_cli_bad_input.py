@@ -359,6 +359,10 @@ CASES = [
     ("select-against-missing", ["policy", "select", "--run", "run", "--seeds", "5000", "--confirm-seeds", "5001",
                                 "--against", "nope.pt"], "--against nope.pt: no such checkpoint file"),
     ("select-steps-text", ["policy", "select", "--run", "run", "--seeds", "5000", "--steps", "20k"], "--steps"),
+    ("select-steps-neg", ["policy", "select", "--run", "run", "--seeds", "5000", "--steps", "20000,-2"], "--steps"),
+    ("select-steps-empty", ["policy", "select", "--run", "run", "--seeds", "5000", "--steps", ""], "--steps"),
+    ("select-confirm-text", ["policy", "select", "--run", "run", "--seeds", "5000", "--confirm-seeds", "a-b"],
+     "--confirm-seeds"),
     # verify
     ("verify-tol-nan", ["verify", "rig", "--rig", "{rig}", "--recording", "{rec}", "--tol-mm", "nan"], "--tol-mm"),
     ("verify-tol-neg", ["verify", "rig", "--rig", "{rig}", "--recording", "{rec}", "--tol-mm", "-1"], "--tol-mm"),

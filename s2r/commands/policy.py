@@ -161,7 +161,7 @@ def register(subparsers: Any) -> None:
                    help="only the snapshots at these training steps, e.g. 20000,30000 (default: every one)")
     c.add_argument("--seeds", required=True,
                    help="validation seeds A-B or a comma list (the test seeds 100000-100049 are refused)")
-    c.add_argument("--confirm-seeds", default=None,
+    c.add_argument("--confirm-seeds", type=at.seed_range, default=None,
                    help="fresh validation seeds (none of --seeds): the screen's best is judged again on them, "
                         "against --against if given, and exported only if it wins there")
     c.add_argument("--against", default=None,
@@ -340,7 +340,7 @@ def _select(args: argparse.Namespace) -> int:
     from s2r.argtypes import same_file
 
     seeds = check_validation_seeds(parse_seed_range(args.seeds))
-    confirm_seeds = check_fresh_seeds(seeds, parse_seed_range(args.confirm_seeds)) if args.confirm_seeds else None
+    confirm_seeds = check_fresh_seeds(seeds, args.confirm_seeds) if args.confirm_seeds is not None else None
     if args.against is not None:
         if confirm_seeds is None:
             raise S2RError("--against needs --confirm-seeds (the incumbent is judged on the fresh seeds only)")
