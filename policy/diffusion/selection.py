@@ -185,9 +185,8 @@ def confirm_best(best: dict[str, Any], incumbent: str | Path | None, seeds: Sequ
     snaps = [Snapshot(int(best["step"]), Path(best["path"]))]
     if incumbent is not None:
         from policy.diffusion.checkpoint import load_checkpoint
-        from s2r.argtypes import same_file
 
-        if same_file(best["path"], incumbent):
+        if Path(best["path"]).resolve() == Path(incumbent).resolve():
             raise S2RError(f"--against {incumbent} is the screen's best itself; nothing to confirm it against")
 
         snaps.append(Snapshot(int(load_checkpoint(incumbent).get("step", -1)), Path(incumbent)))
