@@ -188,7 +188,6 @@ def confirm_best(best: dict[str, Any], incumbent: str | Path | None, seeds: Sequ
 
         if Path(best["path"]).resolve() == Path(incumbent).resolve():
             raise S2RError(f"--against {incumbent} is the screen's best itself; nothing to confirm it against")
-
         snaps.append(Snapshot(int(load_checkpoint(incumbent).get("step", -1)), Path(incumbent)))
     rows = evaluate_snapshots(snaps, seeds, max_steps, sampling, workers=min(workers, len(snaps)), progress=progress)
     by_path = {r["path"]: dict(r, role="incumbent" if incumbent is not None and r["path"] == str(Path(incumbent)) else "challenger")
