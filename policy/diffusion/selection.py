@@ -189,13 +189,12 @@ def confirm_best(best: dict[str, Any], incumbent: str | Path | None, seeds: Sequ
         if Path(best["path"]).resolve() == Path(incumbent).resolve():
             raise S2RError(f"--against {incumbent} is the screen's best itself; nothing to confirm it against")
         snaps.append(Snapshot(int(load_checkpoint(incumbent).get("step", -1)), Path(incumbent)))
-    rows = evaluate_snapshots(snaps, seeds, max_steps, sampling, workers=min(workers, len(snaps)), progress=progress)
-    by_path = {r["path"]: dict(r, role="incumbent" if incumbent is not None and r["path"] == str(Path(incumbent)) else "challenger")
-               for r in rows}
-    challenger = by_path[str(best["path"])]
+    rows = {r["path"]: r for r in
+            evaluate_snapshots(snaps, seeds, max_steps, sampling, workers=min(workers, len(snaps)), progress=progress)}
+    challenger = dict(rows[str(snaps[0].path)], role="challenger")
     if incumbent is None:
         return challenger, [challenger]
-    champ = by_path[str(Path(incumbent))]
+    champ = dict(rows[str(snaps[1].path)], role="incumbent")
     won = (challenger["success_rate"], challenger["mean_score"]) > (champ["success_rate"], champ["mean_score"])
     return (challenger if won else champ), [challenger, champ]
 
