@@ -6,13 +6,17 @@ Diffusion Policy (dp) and the no-inverse-dynamics ablation (ours-no-inv), same s
 
 ``--ours-no-inv`` defaults to the ours checkpoint with the pusher read-out (the same state
 diffusion network; actions = its predicted pusher positions). Prints a Markdown table and
-writes it to ``benchmarks/policy.md`` (``--md``). Runs with one torch thread.
+writes it into ``benchmarks/policy.md`` (``--md``) between the lines ``BEGIN_MARK`` and
+``END_MARK`` below, keeping the prose around them. Each measured row is merged into
+``--results`` as soon as it is done, re-reading the file first, so two runs with different
+``--rows`` can share one results file side by side. Runs with one torch thread.
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -23,6 +27,43 @@ sys.path.insert(0, str(ROOT))
 
 if TYPE_CHECKING:
     from policy.diffusion.config import DiffusionConfig
+
+
+BEGIN_MARK = "<!-- benchmarks/policy.py: generated table, begin -->"
+END_MARK = "<!-- benchmarks/policy.py: generated table, end -->"
+
+
+def splice_generated(md_path: Path, block: str) -> str:
+    """The text of ``md_path`` with the part between ``BEGIN_MARK`` and ``END_MARK`` replaced
+    by ``block`` (markers kept); a missing file gets the block alone.
+
+    Raises ``ValueError`` naming the file when it exists without exactly one pair of markers in
+    order, so hand-written prose is never overwritten."""
+    wrapped = f"{BEGIN_MARK}\n{block.rstrip()}\n{END_MARK}"
+    if not md_path.is_file():
+        return wrapped + "\n"
+    text = md_path.read_text()
+    if text.count(BEGIN_MARK) != 1 or text.count(END_MARK) != 1 or text.index(BEGIN_MARK) > text.index(END_MARK):
+        raise ValueError(
+            f"{md_path}: expected one line {BEGIN_MARK!r} followed later by one line {END_MARK!r} "
+            "around the generated table (add them where the table goes, or pass --md to a new file); "
+            "nothing was written")
+    head, rest = text.split(BEGIN_MARK, 1)
+    _, tail = rest.split(END_MARK, 1)
+    return head + wrapped + tail
+
+
+def merge_result(res_path: Path, key: str, row: dict) -> dict:
+    """Re-read ``res_path`` (a JSON object of rows by key), set ``key`` to ``row`` and write it
+    back atomically; returns the merged object. Rows other runs wrote meanwhile are kept."""
+    import json
+
+    from s2r.core.atomic import write_text_atomic
+
+    cache = json.loads(res_path.read_text()) if res_path.is_file() else {}
+    cache[key] = row
+    write_text_atomic(res_path, json.dumps(cache, indent=2))
+    return cache
 
 
 def _sampler_label(d: DiffusionConfig) -> str:
@@ -91,28 +132,33 @@ def main(argv: list[str] | None = None) -> int:
     jobs.append(("dp", "dp (baseline)", Path(args.dp), None))
     wanted = {r.strip() for r in args.rows.split(",") if r.strip()}
     res_path = Path(args.results)
-    cache = json.loads(res_path.read_text()) if res_path.is_file() else {}
+    try:  # the output is checked before the work: markers present (or a new file)
+        splice_generated(Path(args.md), "")
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     key_seeds = f"{seeds[0]}-{seeds[-1]}x{len(seeds)}@{args.max_steps}"
-    rows = []
+    measured: dict[str, dict] = {}
     t0 = time.time()
     for key, name, ck, ro in jobs:
         if key not in wanted:
-            old = cache.get(key)
-            if old and old.get("seeds") == key_seeds:
-                rows.append(old)
             continue
         if not ck.is_file():
             print(f"skip {name}: {ck} not found", file=sys.stderr)
             continue
         r = _row(name, ck, ro, seeds, args.max_steps)
         r["seeds"] = key_seeds
-        rows.append(r)
-        cache[key] = r
-        from s2r.core.atomic import write_text_atomic as _w
-
-        _w(res_path, json.dumps(cache, indent=2))
+        measured[key] = r
+        merge_result(res_path, key, r)
         print(f"{name}: success {r['success_rate']:.3f} score {r['mean_score']:.3f} "
               f"latency {r['inference_ms_median']:.1f} ms", file=sys.stderr)
+    # rows not measured now: read at the end, so a run beside this one that finished first counts
+    cache = json.loads(res_path.read_text()) if res_path.is_file() else {}
+    rows = []
+    for key, _name, _ck, _ro in jobs:
+        row = measured.get(key) or cache.get(key)
+        if row and row.get("seeds") == key_seeds:
+            rows.append(row)
     order = {"ours": 0, "ours-no-inv": 1, "dp": 2}
     rows.sort(key=lambda r: min((v for k, v in order.items() if r["name"].startswith(k)), default=9))
     lines = [
@@ -144,13 +190,13 @@ def main(argv: list[str] | None = None) -> int:
         return str(q.relative_to(ROOT)) if q.is_relative_to(ROOT) else p
 
     lines += ["", "Checkpoints: " + ", ".join(f"{r['name']}: `{_rel(r['checkpoint'])}`" for r in rows),
-              f"Command: `python benchmarks/policy.py {' '.join(argv if argv is not None else sys.argv[1:])}` "
+              f"Command: `python benchmarks/policy.py {shlex.join(argv if argv is not None else sys.argv[1:])}` "
               f"(this run {(time.time() - t0) / 60:.1f} min; rows not measured now come from `{_rel(str(res_path))}`).", ""]
     text = "\n".join(lines)
     print(text)
     from s2r.core.atomic import write_text_atomic
 
-    write_text_atomic(args.md, text)
+    write_text_atomic(args.md, splice_generated(Path(args.md), text))
     return 0
 
 

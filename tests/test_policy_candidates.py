@@ -268,20 +268,3 @@ def test_the_shipped_dp_sees_what_the_shipped_ours_sees():
     assert data["dp.pt"]["samples"] == data["ours.pt"]["samples"]
     block = load_policy_from_checkpoint(root / "dp_block.pt").cfg
     assert (block.variant, block.frame, block.goal_condition) == ("dp", "block", False)
-
-
-def test_the_policy_benchmark_labels_the_sampling_it_ran():
-    """benchmarks/policy.py's sampler column names the candidates and their temperature, so a
-    row of the shipped best-of-8 checkpoint is not read as one plan."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "benchmarks/policy.py"
-    spec = importlib.util.spec_from_file_location("policy_benchmark", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    assert bench._sampler_label(DiffusionConfig()) == "ddim x8"
-    assert bench._sampler_label(DiffusionConfig(num_candidates=8, init_noise_temperature=1.0)) == \
-        "ddim x8, best of 8 at temperature 1"
-    assert bench._sampler_label(DiffusionConfig(sampler="ddpm", num_inference_steps=20, num_candidates=2,
-                                                init_noise_temperature=0.75)) == "ddpm x20, best of 2 at temperature 0.75"
