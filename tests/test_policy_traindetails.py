@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -468,9 +469,12 @@ def test_select_end_to_end(run_dir, tmp_path, capsys):
         out = tmp_path / f"best{workers}.pt"
         assert main(["policy", "select", "--run", str(run_dir), "--seeds", "5000", "--max-steps", "4",
                      "--workers", workers, "--out", str(out), "--json"]) == 0
-        res = json.loads(capsys.readouterr().out)
+        cap = capsys.readouterr()
+        res = json.loads(cap.out)
         outs.append(res)
         assert out.is_file() and load_checkpoint(out)["step"] == res["best"]["step"]
+        if workers == "2":  # the workers report each episode: a bar over all 3 snapshots' episodes
+            assert re.search(r"episodes: 100%.*\b3/3\b", cap.err), cap.err[-500:]
     assert [r["step"] for r in outs[0]["rows"]] == [2, 4, 6]
     assert outs[0]["rows"] == outs[1]["rows"] and all(r["episodes"] == 1 for r in outs[0]["rows"])
     # a real confirmation: the screen's best against an incumbent on one fresh seed

@@ -75,20 +75,22 @@ def list_snapshots(run_dir: str | Path, steps: Sequence[int] | None = None) -> l
 
 
 def evaluate_snapshot(snap: Snapshot, seeds: Sequence[int], max_steps: int, sampling: dict[str, Any],
-                      progress: bool = False) -> dict[str, Any]:
+                      progress: bool = False,
+                      on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Roll out one candidate's EMA weights on ``seeds`` (episodes of at most ``max_steps``
     control steps); a row ``{step, path, train_seed, successes, success_rate, mean_score, episodes,
     mean_steps}`` (``train_seed``: the run's ``--seed`` from its checkpoint, None if unrecorded).
 
     ``sampling``: keyword overrides of :func:`policy.diffusion.runtime.load_policy_from_checkpoint`
-    (``diffusion``: a dict for :func:`policy.diffusion.config.with_sampling`)."""
+    (``diffusion``: a dict for :func:`policy.diffusion.config.with_sampling`). ``on_episode``:
+    called with each episode's summary as it ends."""
     from policy.diffusion.checkpoint import load_checkpoint
     from policy.diffusion.evaluation import evaluate_with_latency
     from policy.diffusion.runtime import load_policy_from_checkpoint
 
     seed = (load_checkpoint(snap.path).get("train_config") or {}).get("seed")
     pol = load_policy_from_checkpoint(snap.path, **sampling)
-    res = evaluate_with_latency(pol, list(seeds), max_steps=max_steps, progress=progress)
+    res = evaluate_with_latency(pol, list(seeds), max_steps=max_steps, progress=progress, on_episode=on_episode)
     return {
         "step": snap.step,
         "path": str(snap.path),
@@ -109,9 +111,37 @@ def best_row(rows: Iterable[dict[str, Any]]) -> dict[str, Any]:
     return max(rows, key=lambda r: (r["success_rate"], r["mean_score"], r["step"]))
 
 
-def _pool_job(job: tuple[Snapshot, list[int], int, dict[str, Any]]) -> dict[str, Any]:
-    snap, seeds, max_steps, sampling = job
-    return evaluate_snapshot(snap, seeds, max_steps, sampling)
+def _pool_job(job: tuple[Snapshot, list[int], int, dict[str, Any], Any]) -> dict[str, Any]:
+    snap, seeds, max_steps, sampling, episodes = job
+    report = None if episodes is None else (lambda ep: episodes.put(bool(ep["success"])))
+    return evaluate_snapshot(snap, seeds, max_steps, sampling, on_episode=report)
+
+
+class _EpisodeBar:
+    """A tqdm bar over every candidate's episodes, fed from a queue of successes (bools)."""
+
+    def __init__(self, total: int) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True, position=1)
+        self.successes = 0
+
+    def drain(self, episodes: Any, timeout_s: float) -> None:
+        """Count what is queued, waiting up to ``timeout_s`` s for the first item."""
+        import queue
+
+        try:
+            item = episodes.get(timeout=timeout_s) if timeout_s > 0 else episodes.get_nowait()
+            while True:
+                self.successes += bool(item)
+                self.bar.update(1)
+                self.bar.set_postfix(successes=self.successes)
+                item = episodes.get_nowait()
+        except queue.Empty:
+            pass
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def evaluate_snapshots(
@@ -125,7 +155,8 @@ def evaluate_snapshots(
 ) -> list[dict[str, Any]]:
     """:func:`evaluate_snapshot` for every candidate, in ``workers`` spawned processes (one
     candidate per task; each process single-threaded), rows sorted by step. A progress bar
-    counts candidates (with one worker each rollout shows its episode bar too)."""
+    counts candidates; a second counts the episodes of all candidates (with one worker, each
+    rollout's own episode bar; with several, the workers report each episode as it ends)."""
     if workers < 1:
         raise S2RError(f"--workers must be >= 1, got {workers}")
     sampling = dict(sampling or {})
@@ -155,9 +186,23 @@ def evaluate_snapshots(
 
             # spawn, not fork: a worker forked after torch has run in this process waits forever on a
             # lock inherited from it (seen with the shipped-size checkpoints: futex wait, 0% CPU)
-            with mp.get_context("spawn").Pool(min(workers, len(snaps))) as pool:
-                for row in pool.imap_unordered(_pool_job, [(s, seeds, max_steps, sampling) for s in snaps]):
-                    done(row)
+            ctx = mp.get_context("spawn")
+            with ctx.Manager() as manager, ctx.Pool(min(workers, len(snaps))) as pool:
+                episodes = manager.Queue() if progress else None
+                tasks = [pool.apply_async(_pool_job, ((s, seeds, max_steps, sampling, episodes),)) for s in snaps]
+                ep_bar = _EpisodeBar(len(snaps) * len(seeds)) if progress else None
+                pending = list(tasks)
+                while pending:
+                    if ep_bar is not None:
+                        ep_bar.drain(episodes, timeout_s=0.5)
+                    else:
+                        pending[0].wait(0.5)
+                    for t in [t for t in pending if t.ready()]:
+                        pending.remove(t)
+                        done(t.get())  # re-raises a worker's error here
+                if ep_bar is not None:
+                    ep_bar.drain(episodes, timeout_s=0.0)
+                    ep_bar.close()
     finally:
         if bar is not None:
             bar.close()

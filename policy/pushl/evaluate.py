@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -235,8 +235,11 @@ def evaluate_policy(
     init_states: Sequence[ArrayLike] | None = None,
     max_steps: int = DEFAULT_MAX_STEPS,
     progress: bool = False,
+    on_episode: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on seeds (default :data:`TEST_SEEDS`) or on explicit initial states.
+    ``on_episode``, if given, is called with each episode's :meth:`EpisodeResult.summary` as it
+    ends (e.g. to report progress from a worker process).
 
     Returns the statistics of :func:`policy.pushl.task.summarize_episodes` (``episodes``,
     ``successes``, ``success_rate``, ``mean_score``, ``mean_steps``, ``mean_steps_success``),
@@ -259,6 +262,8 @@ def evaluate_policy(
     for seed, st in it:
         r = run_episode(policy, env, seed=seed, init_state=st, max_steps=max_steps)
         results.append(r)
+        if on_episode is not None:
+            on_episode(r.summary())
         if progress:
             ok = sum(x.success for x in results)
             it.set_postfix(success=f"{ok}/{len(results)}")  # type: ignore[attr-defined]
