@@ -138,7 +138,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     key_seeds = f"{seeds[0]}-{seeds[-1]}x{len(seeds)}@{args.max_steps}"
-    measured: dict[str, dict] = {}
     t0 = time.time()
     for key, name, ck, ro in jobs:
         if key not in wanted:
@@ -148,17 +147,13 @@ def main(argv: list[str] | None = None) -> int:
             continue
         r = _row(name, ck, ro, seeds, args.max_steps)
         r["seeds"] = key_seeds
-        measured[key] = r
         merge_result(res_path, key, r)
         print(f"{name}: success {r['success_rate']:.3f} score {r['mean_score']:.3f} "
               f"latency {r['inference_ms_median']:.1f} ms", file=sys.stderr)
-    # rows not measured now: read at the end, so a run beside this one that finished first counts
+    # every row from the results file, read at the end: this run's rows were merged into it, and a
+    # run beside this one that finished first counts too
     cache = json.loads(res_path.read_text()) if res_path.is_file() else {}
-    rows = []
-    for key, _name, _ck, _ro in jobs:
-        row = measured.get(key) or cache.get(key)
-        if row and row.get("seeds") == key_seeds:
-            rows.append(row)
+    rows = [cache[key] for key, *_ in jobs if cache.get(key, {}).get("seeds") == key_seeds]
     order = {"ours": 0, "ours-no-inv": 1, "dp": 2}
     rows.sort(key=lambda r: min((v for k, v in order.items() if r["name"].startswith(k)), default=9))
     lines = [

@@ -189,9 +189,8 @@ def evaluate_snapshots(
             ctx = mp.get_context("spawn")
             with ctx.Manager() as manager, ctx.Pool(min(workers, len(snaps))) as pool:
                 episodes = manager.Queue() if progress else None
-                tasks = [pool.apply_async(_pool_job, ((s, seeds, max_steps, sampling, episodes),)) for s in snaps]
+                pending = [pool.apply_async(_pool_job, ((s, seeds, max_steps, sampling, episodes),)) for s in snaps]
                 ep_bar = _EpisodeBar(len(snaps) * len(seeds)) if progress else None
-                pending = list(tasks)
                 while pending:
                     if ep_bar is not None:
                         ep_bar.drain(episodes, timeout_s=0.5)
