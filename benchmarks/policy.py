@@ -53,6 +53,23 @@ def splice_generated(md_path: Path, block: str) -> str:
     return head + wrapped + tail
 
 
+def read_results(res_path: Path) -> dict:
+    """The rows by key in ``res_path`` ({} when it does not exist); ``ValueError`` naming the file
+    when it is not a JSON object."""
+    import json
+
+    if not res_path.is_file():
+        return {}
+    try:
+        cache = json.loads(res_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{res_path}: not JSON ({e.msg} at line {e.lineno}); expected the rows by key "
+                         "that this script writes (or pass --results to a new file)") from None
+    if not isinstance(cache, dict):
+        raise ValueError(f"{res_path}: expected a JSON object of rows by key, got {type(cache).__name__}")
+    return cache
+
+
 def merge_result(res_path: Path, key: str, row: dict) -> dict:
     """Re-read ``res_path`` (a JSON object of rows by key), set ``key`` to ``row`` and write it
     back atomically; returns the merged object. Rows other runs wrote meanwhile are kept."""
@@ -60,7 +77,7 @@ def merge_result(res_path: Path, key: str, row: dict) -> dict:
 
     from s2r.core.atomic import write_text_atomic
 
-    cache = json.loads(res_path.read_text()) if res_path.is_file() else {}
+    cache = read_results(res_path)
     cache[key] = row
     write_text_atomic(res_path, json.dumps(cache, indent=2))
     return cache
@@ -122,7 +139,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     seeds = parse_seed_range(args.seeds)
-    import json
 
     jobs = [("ours", "ours", Path(args.ours), None)]
     if args.ours_no_inv:
@@ -132,8 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     jobs.append(("dp", "dp (baseline)", Path(args.dp), None))
     wanted = {r.strip() for r in args.rows.split(",") if r.strip()}
     res_path = Path(args.results)
-    try:  # the output is checked before the work: markers present (or a new file)
+    try:  # the outputs are checked before the work: markers present (or a new file), results readable
         splice_generated(Path(args.md), "")
+        read_results(res_path)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -152,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
               f"latency {r['inference_ms_median']:.1f} ms", file=sys.stderr)
     # every row from the results file, read at the end: this run's rows were merged into it, and a
     # run beside this one that finished first counts too
-    cache = json.loads(res_path.read_text()) if res_path.is_file() else {}
+    cache = read_results(res_path)
     rows = [cache[key] for key, *_ in jobs if cache.get(key, {}).get("seeds") == key_seeds]
     order = {"ours": 0, "ours-no-inv": 1, "dp": 2}
     rows.sort(key=lambda r: min((v for k, v in order.items() if r["name"].startswith(k)), default=9))

@@ -62,3 +62,14 @@ def test_a_row_is_merged_into_the_results_other_runs_wrote_meanwhile(bench, tmp_
     res.write_text(json.dumps({"dp": {"success_rate": 0.16}}))
     merged = bench.merge_result(res, "ours", {"success_rate": 0.54})
     assert merged == json.loads(res.read_text()) == {"dp": {"success_rate": 0.16}, "ours": {"success_rate": 0.54}}
+
+
+@pytest.mark.parametrize("text, expected", [("{not json", "not JSON"), ("[1, 2]", "expected a JSON object")])
+def test_an_unreadable_results_file_is_refused_before_any_rollout(bench, tmp_path, capsys, text, expected):
+    res = tmp_path / "r.json"
+    res.write_text(text)
+    md = tmp_path / "new.md"
+    assert bench.main(["--rows", "ours", "--md", str(md), "--results", str(res)]) == 2
+    err = capsys.readouterr().err
+    assert "r.json: " in err and expected in err
+    assert res.read_text() == text and not md.exists()
