@@ -79,11 +79,18 @@ def _episode(seed: int, max_steps: int, expert: str = "expert", replan_every: in
         return None
     if not r.success or r.steps < 1:  # an episode solved at reset teaches nothing (0 samples)
         return None
+    return demo_from_result(r, seed, pol.plan_start if len(pol.plan_start) >= r.steps else None)
+
+
+def demo_from_result(r: EpisodeResult, seed: int, plan_start: Any = None) -> dict[str, Any]:
+    """One episode as a demonstration dict of :func:`write_demos` (sim units, radians; the
+    angles of ``block_poses`` wrapped to [-pi, pi)). ``plan_start``: per step, did the actor
+    plan from the state there (its first ``r.steps`` entries are kept), or None."""
     T = r.steps
     states = r.states[:T]
     poses = states[:, :6].copy()
     poses[:, [2, 5]] = wrap_angle(poses[:, [2, 5]])
-    extra = {"plan_start": np.asarray(pol.plan_start[:T], dtype=np.uint8)} if len(pol.plan_start) >= T else {}
+    extra = {"plan_start": np.asarray(plan_start[:T], dtype=np.uint8)} if plan_start is not None else {}
     return {
         **extra,
         "seed": seed,
@@ -335,7 +342,8 @@ def merge_demo_files(inputs: list[str | os.PathLike], out: str | os.PathLike, li
     sources = []
     for p in inputs:
         demos, args = read_demos(p)
-        sources.append({"file": Path(p).name, "demos": len(demos), "expert": args.get("expert")})
+        sources.append({"file": Path(p).name, "demos": len(demos), "expert": args.get("expert"),
+                        **({"actor": args["actor"]} if "actor" in args else {})})  # a policy's own rollouts
         for d in demos:
             seen.setdefault(d["seed"], d)
     demos = [seen[k] for k in sorted(seen)]

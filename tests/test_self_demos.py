@@ -1,0 +1,74 @@
+"""benchmarks/self_demos.py: a checkpoint's successful rollouts written as plan-start
+demonstrations that replay to success, merged with a demonstrations file; bad input refused
+before any rollout."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from policy.diffusion.dataset import load_demonstrations
+from policy.pushl.demos import read_demos
+from policy.pushl.env import PushLEnv
+
+ROOT = Path(__file__).resolve().parent.parent
+OURS = ROOT / "fixtures" / "policy" / "ours.pt"
+BASE = ROOT / "fixtures" / "demos" / "pushl_expert_plan_starts_1223_15.hdf5"
+#: a training seed the shipped policy solves in 138 steps (session 28's collection), one it does not in 40
+QUICK, SLOW = 8241, 8000
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("self_demos", ROOT / "benchmarks/self_demos.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_successes_are_written_as_plan_start_demos_that_replay(bench, tmp_path, capsys):
+    out = tmp_path / "merged.hdf5"
+    rc = bench.main(["--checkpoint", str(OURS), "--seeds", f"{QUICK},{SLOW}", "--max-steps", "200",
+                     "--out", str(out), "--merge-with", str(BASE), "--json"])
+    assert rc == 0
+    import json
+
+    res = json.loads(capsys.readouterr().out)
+    assert res["episodes"] == 2 and res["successes"] == 1 and res["per_episode"][1]["success"] is False
+    steps = res["per_episode"][0]["steps"]
+    assert 100 <= steps <= 200 and res["steps_written"] == steps
+    demos, _ = read_demos(out)
+    base, _ = read_demos(BASE)
+    assert len(demos) == len(base) + 1  # the base demonstrations and the one success
+    mine = [d for d in demos if d["seed"] == QUICK][0]
+    assert len(mine["actions"]) == steps
+    assert np.array_equal(np.flatnonzero(mine["plan_start"]), np.arange(0, steps, 4))
+    # the stored actions replayed from the stored initial state reach success at the last step
+    env = PushLEnv.replayed(mine["init_state"], mine["actions"][:-1])
+    assert np.allclose(env.get_state(), mine["state"][-1], atol=1e-6)
+    *_, success, _, _ = env.step(mine["actions"][-1])
+    assert success
+    d = load_demonstrations(out)
+    assert d.num_episodes == len(base) + 1 and int(d.plan_start.sum()) == len(range(0, steps, 4)) + int(
+        sum(x["plan_start"].sum() for x in demos if x["seed"] != QUICK))
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--seeds", "100000-100001"], "test seed"),
+    (["--seeds", "5400-5401"], "validation seeds"),
+    (["--seeds", "8000", "--max-steps", "0"], "--max-steps (0)"),
+    (["--seeds", "8000", "--checkpoint", "nowhere.pt"], "no such file"),
+    (["--seeds", "8000", "--candidates", "0"], "--candidates (0)"),
+    (["--seeds", "8000", "--temperature", "nan"], "--temperature (nan)"),
+    (["--seeds", "8000", "--out", "/nonexistent/dir/x.hdf5"], "not writable"),
+    (["--seeds", "8000", "--merge-with", "missing.hdf5"], "does not exist"),
+])
+def test_bad_input_is_refused_before_any_rollout(bench, tmp_path, capsys, args, message):
+    argv = ["--checkpoint", str(OURS), "--out", str(tmp_path / "x.hdf5")] + args
+    assert bench.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("self_demos: ") and message in err and "Traceback" not in err
+    assert not (tmp_path / "x.hdf5").exists()
