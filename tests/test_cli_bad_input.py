@@ -140,12 +140,9 @@ def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
 
 
 def _ik_benchmark(argv: list[str]) -> int:
-    import importlib.util
+    from benchmark_module import load_benchmark
 
-    spec = importlib.util.spec_from_file_location("bench_ik", ROOT / "benchmarks" / "ik.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main(argv)
+    return load_benchmark("ik", "bench_ik").main(argv)
 
 
 # (id, argv with {name} for input files, text the error line must contain)

@@ -3,23 +3,19 @@ prose around it kept), and per-row results merged so two runs can share one file
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from policy.diffusion.config import DiffusionConfig
 
-ROOT = Path(__file__).resolve().parent.parent
+from benchmark_module import load_benchmark  # noqa: E402  (tests folder is on sys.path under pytest)
+
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("policy_benchmark", ROOT / "benchmarks/policy.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("policy", "policy_benchmark")
 
 
 def test_the_policy_benchmark_labels_the_sampling_it_ran(bench):

@@ -80,13 +80,9 @@ def test_train_cli_refuses_plan_starts_on_an_old_file(tmp_path, capsys):
 
 
 def test_mlp_baseline_marks_the_plan_start_steps(episode, tmp_path, capsys):
-    import importlib.util
-    from pathlib import Path
+    from benchmark_module import load_benchmark
 
-    spec = importlib.util.spec_from_file_location(
-        "mlp_baseline", Path(__file__).resolve().parent.parent / "benchmarks" / "mlp_baseline.py")
-    mb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mb)
+    mb = load_benchmark("mlp_baseline")
     write_demos(tmp_path / "d.hdf5", [episode], expert="expert")
     X, Y, ps = mb.windows(tmp_path / "d.hdf5")
     assert len(X) == len(Y) == len(episode["actions"])

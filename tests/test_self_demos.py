@@ -4,7 +4,6 @@ before any rollout."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +12,8 @@ import pytest
 from policy.diffusion.dataset import load_demonstrations
 from policy.pushl.demos import read_demos
 from policy.pushl.env import PushLEnv
+
+from benchmark_module import load_benchmark  # noqa: E402  (tests folder is on sys.path under pytest)
 
 ROOT = Path(__file__).resolve().parent.parent
 OURS = ROOT / "fixtures" / "policy" / "ours.pt"
@@ -23,10 +24,7 @@ QUICK, SLOW = 8241, 8000
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("self_demos", ROOT / "benchmarks/self_demos.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("self_demos")
 
 
 def test_successes_are_written_as_plan_start_demos_that_replay(bench, tmp_path, capsys):
