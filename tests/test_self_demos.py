@@ -63,6 +63,11 @@ def test_successes_are_written_as_plan_start_demos_that_replay(bench, tmp_path, 
     (["--seeds", "8000", "--temperature", "nan"], "--temperature (nan)"),
     (["--seeds", "8000", "--out", "/nonexistent/dir/x.hdf5"], "not writable"),
     (["--seeds", "8000", "--merge-with", "missing.hdf5"], "does not exist"),
+    (["--seeds", "8000", "--merge-with", str(ROOT / "README.md")], "not an HDF5 file"),
+    (["--seeds", "8000", "--checkpoint", str(ROOT / "README.md")], "cannot be read as a torch checkpoint"),
+    (["--seeds", "abc"], "expected A-B"),
+    (["--seeds", ""], "expected A-B"),
+    (["--seeds", "8000", "--workers", "-1"], "--workers (-1)"),
 ])
 def test_bad_input_is_refused_before_any_rollout(bench, tmp_path, capsys, args, message):
     argv = ["--checkpoint", str(OURS), "--out", str(tmp_path / "x.hdf5")] + args
