@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 #: seeds the levers are judged on (``benchmarks/policy_levers.md``): never training data here
 VALIDATION_SEEDS = range(5000, 6000)
 
-_POLICY: dict[str, Any] = {}
+_POLICY: dict[tuple, Any] = {}  # this process's policy per (checkpoint, sampling)
 
 
 def _episode(args: tuple[str, dict[str, Any], int, int]) -> tuple[int, Any]:
@@ -47,10 +47,11 @@ def _episode(args: tuple[str, dict[str, Any], int, int]) -> tuple[int, Any]:
     from policy.pushl.evaluate import run_episode
 
     checkpoint, sampling, seed, max_steps = args
-    if checkpoint not in _POLICY:
+    key = (checkpoint, tuple(sorted(sampling.items())))
+    if key not in _POLICY:
         torch.set_num_threads(1)
-        _POLICY[checkpoint] = load_policy_from_checkpoint(checkpoint, diffusion=sampling)
-    pol = _POLICY[checkpoint]
+        _POLICY[key] = load_policy_from_checkpoint(checkpoint, diffusion=sampling)
+    pol = _POLICY[key]
     return seed, (run_episode(pol, seed=seed, max_steps=max_steps), pol.cfg.T_a)
 
 
