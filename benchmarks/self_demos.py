@@ -74,24 +74,23 @@ def collect_successes(checkpoint: str, seeds: list[int], max_steps: int = 500, w
 
         pool = mp.get_context("spawn").Pool(min(workers, len(jobs)))  # spawn: torch and fork do not mix
         it = pool.imap_unordered(_episode, jobs)
-    done: dict[int, Any] = {}
+    done: dict[int, tuple[dict[str, Any], dict[str, Any] | None]] = {}  # seed -> (summary, demonstration)
+    ok = 0
     bar = tqdm(total=len(jobs), desc="self demos", unit="ep", dynamic_ncols=True, disable=not progress)
     try:
-        for seed, (r, T_a) in it:
-            done[seed] = (r, T_a)
+        for seed, (r, T_a) in it:  # a failure's arrays are dropped here, not kept to the end
+            demo = demo_from_result(r, seed, np.arange(r.steps) % T_a == 0) if r.success and r.steps >= 1 else None
+            done[seed] = ({"seed": seed, "success": r.success, "steps": r.steps,
+                           "max_reward": round(r.max_reward, 4)}, demo)
+            ok += demo is not None
             bar.update(1)
-            bar.set_postfix(success=f"{sum(x.success for x, _ in done.values())}/{len(done)}")
+            bar.set_postfix(success=f"{ok}/{len(done)}")
     finally:
         bar.close()
         if pool is not None:
             pool.terminate()
-    demos, log = [], []
-    for s in seeds:
-        r, T_a = done[s]
-        log.append({"seed": s, "success": r.success, "steps": r.steps, "max_reward": round(r.max_reward, 4)})
-        if r.success and r.steps >= 1:
-            demos.append(demo_from_result(r, s, np.arange(r.steps) % T_a == 0))
-    return demos, log
+    log = [done[s][0] for s in seeds]
+    return [d for s in seeds if (d := done[s][1]) is not None], log
 
 
 def main(argv: list[str] | None = None) -> int:
