@@ -94,7 +94,8 @@ def collect_successes(checkpoint: str, seeds: list[int], max_steps: int = 500, w
 
 
 def main(argv: list[str] | None = None) -> int:
-    from policy.pushl.evaluate import parse_seed_range, refuse_test_seeds
+    from policy.pushl.dagger import check_training_seeds
+    from policy.pushl.evaluate import parse_seed_range
 
     from s2r.core.errors import S2RError
 
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     try:
         seeds = parse_seed_range(a.seeds)
-        refuse_test_seeds(seeds, "training data", "others (e.g. 8000-8399)")
+        check_training_seeds(seeds)
         val = sorted(set(seeds) & set(VALIDATION_SEEDS))
         if val:
             raise S2RError(f"--seeds: {len(val)} seed(s) from {val[0]} on lie in 5000-5999, the validation seeds the "
