@@ -201,3 +201,27 @@ def test_inverse_history_widens_the_inverse_model_of_a_new_run_only(tmp_path, ca
     assert main(["policy", "train", "--data", str(data), "--variant", "ours", "--out", str(tmp_path / "r3"),
                  "--inverse-history", "3"]) == 2
     assert "T_h = 3 must not exceed T_s = 2" in capsys.readouterr().err
+
+
+def test_export_writes_the_given_sampling_into_the_config(tmp_path, capsys):
+    """``s2r policy export --candidates 8 --temperature 1``: the slim file samples that way
+    with no flags (its policy config says so); without the flags the config is copied as it is."""
+    import torch
+
+    from policy.diffusion.runtime import sampled_config
+
+    data, out, args, ck = _toy_run(tmp_path)
+    assert ck["policy_config"]["diffusion"]["num_candidates"] == 1
+    slim = tmp_path / "slim.pt"
+    assert main(["policy", "export", "--checkpoint", str(out / "last.pt"), "--out", str(slim),
+                 "--candidates", "8", "--temperature", "1"]) == 0
+    assert "sampling temperature=1.0, candidates=8)" in capsys.readouterr().err
+    got = torch.load(slim, weights_only=False)
+    cfg = sampled_config(got)
+    assert cfg.diffusion.num_candidates == 8 and cfg.diffusion.init_noise_temperature == 1.0
+    assert got["exported_sampling"] == {"temperature": 1.0, "candidates": 8}
+    plain = tmp_path / "plain.pt"
+    assert main(["policy", "export", "--checkpoint", str(out / "last.pt"), "--out", str(plain)]) == 0
+    again = torch.load(plain, weights_only=False)
+    assert again["policy_config"] == ck["policy_config"] and "exported_sampling" not in again
+

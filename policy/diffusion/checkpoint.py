@@ -96,12 +96,24 @@ def check_checkpoint(data: dict[str, Any], path: str | Path) -> None:
                                   "(trained on bad data?)")
 
 
-def export_checkpoint(src: str | Path, dst: str | Path, extra: dict[str, Any] | None = None) -> Path:
+def export_checkpoint(src: str | Path, dst: str | Path, extra: dict[str, Any] | None = None,
+                      diffusion: dict[str, Any] | None = None) -> Path:
     """Copy ``src`` to ``dst`` without the training-only state (a small file to ship);
-    ``extra`` keys (plain python / tensors) are added or replace the copied ones."""
+    ``extra`` keys (plain python / tensors) are added or replace the copied ones.
+
+    ``diffusion``: sampling settings (:func:`policy.diffusion.config.with_sampling`
+    keywords, e.g. ``{"candidates": 8, "temperature": 1.0}``) written into the exported
+    policy config, validated first (:class:`ConfigError` names a bad one), so the file
+    samples that way with no flags; also recorded as ``exported_sampling``."""
+    from policy.diffusion.config import to_dict
+    from policy.diffusion.runtime import sampled_config
+
     data = load_checkpoint(src)
     slim = {k: v for k, v in data.items() if k not in TRAINING_ONLY_KEYS and k not in ("format", "version")}
     slim["exported_from"] = str(src)
+    if diffusion:
+        slim["policy_config"] = to_dict(sampled_config(data, diffusion))
+        slim["exported_sampling"] = dict(diffusion)
     slim.update(extra or {})
     return save_checkpoint(dst, slim)
 

@@ -249,14 +249,10 @@ def export_selected(row: dict[str, Any], out: str | Path, seeds: Sequence[int], 
     ``selection`` record (seeds, step limit, the table); sampling overrides used for the
     choice (``diffusion``, :func:`policy.diffusion.config.with_sampling` keywords) are
     written into its policy config, so the exported file samples as it was judged."""
-    from policy.diffusion.checkpoint import export_checkpoint, load_checkpoint
-    from policy.diffusion.config import to_dict
-    from policy.diffusion.runtime import sampled_config
+    from policy.diffusion.checkpoint import export_checkpoint
 
     extra: dict[str, Any] = {
         "selection": {"seeds": [int(s) for s in seeds], "max_steps": int(max_steps), "step": int(row["step"]),
                       "sampling": dict(diffusion or {}), "rows": [dict(r) for r in rows]},
     }
-    if diffusion:
-        extra["policy_config"] = to_dict(sampled_config(load_checkpoint(row["path"]), diffusion))
-    return export_checkpoint(row["path"], out, extra=extra)
+    return export_checkpoint(row["path"], out, extra=extra, diffusion=diffusion)

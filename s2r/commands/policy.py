@@ -179,6 +179,7 @@ def register(subparsers: Any) -> None:
     x = sub.add_parser("export", help="Write a slim copy of a checkpoint (EMA weights, config, normalisers).")
     x.add_argument("--checkpoint", required=True)
     x.add_argument("--out", required=True, type=at.output_file((".pt",), "checkpoint"))
+    _add_sampling_args(x, "written into the exported file's config (default: the checkpoint's)")
     x.set_defaults(func=_export)
 
 
@@ -191,7 +192,7 @@ def _betas(text: str) -> tuple[float, float]:
 
 
 def _add_sampling_args(p: argparse.ArgumentParser, scope: str) -> None:
-    """The inference-sampling flags shared by train, eval and select (``scope`` ends each help)."""
+    """The inference-sampling flags shared by train, eval, select and export (``scope`` ends each help)."""
     p.add_argument("--sampler", choices=list(SAMPLERS), default=None,
                    help=f"ddim (deterministic with --eta 0) or ddpm (stochastic, learned-range variance); {scope}")
     p.add_argument("--inference-steps", "--denoise-steps", dest="inference_steps", type=at.positive_int(), default=None,
@@ -398,6 +399,8 @@ def _export(args: argparse.Namespace) -> int:
 
     if same_file(args.checkpoint, args.out):
         raise S2RError(f"--out {args.out} is the --checkpoint itself; choose another output file")
-    out = export_checkpoint(args.checkpoint, args.out)
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
+    sampling = _sampling(args)
+    out = export_checkpoint(args.checkpoint, args.out, diffusion=sampling or None)
+    how = ", sampling " + ", ".join(f"{k}={v}" for k, v in sampling.items()) if sampling else ""
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB{how})", file=sys.stderr)
     return 0
