@@ -2,7 +2,7 @@
 
     python benchmarks/self_demos.py --checkpoint fixtures/policy/ours.pt --seeds 8000-8399
         --out runs/self/self_400.hdf5 [--merge-with runs/demos_ps/ps_200.hdf5] [--max-steps 500]
-        [--workers 2] [--candidates 8 --temperature 1] [--json]
+        [--keep-max-steps 340] [--workers 2] [--candidates 8 --temperature 1] [--json]
 
 Rolls ``--checkpoint`` out on training seeds as ``s2r policy eval`` does (its own sampling,
 EMA weights, 500 steps, the noise re-seeded at each reset, so an episode depends only on its
@@ -13,7 +13,9 @@ seed), keeps the episodes that succeed and writes them in the robomimic layout o
 the policy's candidate plans (ranked by their predicted goal distance) is what ran, so the
 file holds that ranking's choices, and only the ones that ended in success.
 ``--merge-with`` writes the union with a demonstrations file instead (duplicate seeds
-dropped, sorted by seed), ready for ``--data``. Test seeds (100000-100049) and the
+dropped, sorted by seed), ready for ``--data``. ``--keep-max-steps N`` writes only the
+successes of at most N steps (the faster ones; session 29 kept those of <= 340 steps).
+Test seeds (100000-100049) and the
 validation seeds the levers are judged on (5000-5999) are refused. Session 28's row in
 ``benchmarks/policy_levers.md``.
 """
@@ -105,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="demonstrations file to write (HDF5, robomimic layout)")
     ap.add_argument("--merge-with", default=None, metavar="DEMOS", help="write the union with this demonstrations file")
     ap.add_argument("--max-steps", type=int, default=500)
+    ap.add_argument("--keep-max-steps", type=int, default=None, metavar="N",
+                    help="write only the successes of at most N steps (default: all)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--candidates", type=int, default=None,
                     help="plans per call, replacing the checkpoint's (an EMA snapshot holds 1; ours.pt 8)")
@@ -120,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
                            "levers are judged on; collect on others (e.g. 8000-8399)")
         if not 1 <= a.max_steps <= 10000 or not 1 <= a.workers <= 64:
             raise S2RError(f"--max-steps ({a.max_steps}) must be in 1..10000 and --workers ({a.workers}) in 1..64")
+        if a.keep_max_steps is not None and not 1 <= a.keep_max_steps <= a.max_steps:
+            raise S2RError(f"--keep-max-steps ({a.keep_max_steps}) must be in 1..--max-steps ({a.max_steps})")
         if a.candidates is not None and not 1 <= a.candidates <= 64:
             raise S2RError(f"--candidates ({a.candidates}) must be in 1..64")
         if a.temperature is not None and not (math.isfinite(a.temperature) and 0 <= a.temperature <= 10):
@@ -146,7 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     demos, log = collect_successes(str(ck), seeds, a.max_steps, a.workers, sampling=sampling)
     minutes = (time.perf_counter() - t0) / 60
-    meta = {"actor": f"policy:{ck}", "sampling": sampling, "self_imitation_seeds": a.seeds, "max_steps": a.max_steps}
+    successes = len(demos)
+    if a.keep_max_steps is not None:
+        demos = [d for d in demos if len(d["actions"]) <= a.keep_max_steps]
+    meta = {"actor": f"policy:{ck}", "sampling": sampling, "self_imitation_seeds": a.seeds, "max_steps": a.max_steps,
+            **({"keep_max_steps": a.keep_max_steps} if a.keep_max_steps is not None else {})}
     if a.merge_with is None:
         write_demos(out, demos, **meta)
     else:
@@ -155,14 +165,16 @@ def main(argv: list[str] | None = None) -> int:
             write_demos(own, demos, **meta)
             merge_demo_files([a.merge_with, own], out)
     ok = [e["steps"] for e in log if e["success"]]
-    res = {"out": str(out), "episodes": len(log), "successes": len(demos),
+    res = {"out": str(out), "episodes": len(log), "successes": successes, "written": len(demos),
+           "keep_max_steps": a.keep_max_steps,
            "mean_steps_success": round(sum(ok) / len(ok), 1) if ok else None,
-           "steps_written": int(sum(ok)), "minutes": round(minutes, 1), "workers": a.workers,
+           "steps_written": int(sum(len(d["actions"]) for d in demos)), "minutes": round(minutes, 1), "workers": a.workers,
            "merged_with": a.merge_with, "per_episode": log}
     if a.json:
         print(json.dumps(res))
     else:
-        print(f"self demos: {len(demos)} of {len(log)} rollouts succeeded (mean {res['mean_steps_success']} steps) "
+        kept = f", {len(demos)} of <= {a.keep_max_steps} steps written" if a.keep_max_steps is not None else ""
+        print(f"self demos: {successes} of {len(log)} rollouts succeeded (mean {res['mean_steps_success']} steps{kept}) "
               f"-> {out} in {minutes:.1f} min")
     return 0
 

@@ -191,3 +191,30 @@ def test_merge_demo_files(tmp_path) -> None:
     demos, args = read_demos(tmp_path / "m.hdf5")
     assert [d["seed"] for d in demos] == [3, 5, 7]
     assert len(args["merged_from"]) == 2
+
+
+def test_merge_demo_files_caps_the_length_per_source(tmp_path) -> None:
+    """``max_steps=[None, 4]``: every demonstration of the first file, only those of at most 4
+    steps of the second (kept counts recorded); a cap list of the wrong length or a cap < 1 is refused."""
+    from policy.pushl.demos import merge_demo_files, read_demos
+
+    from s2r.core.errors import S2RError
+
+    def demo(seed, T):
+        S = np.tile(np.array(GOAL_STATE), (T, 1))
+        return {"seed": seed, "init_state": np.array(GOAL_STATE), "max_reward": 1.0,
+                "actions": np.zeros((T, 2)), "keypoints": np.zeros((T, 28)), "agent_pos": np.zeros((T, 2)),
+                "block_poses": S[:, :6], "state": S}
+    write_demos(tmp_path / "a.hdf5", [demo(1, 9), demo(2, 3)])
+    write_demos(tmp_path / "b.hdf5", [demo(3, 4), demo(4, 5), demo(5, 2)])
+    n = merge_demo_files([tmp_path / "a.hdf5", tmp_path / "b.hdf5"], tmp_path / "m.hdf5", max_steps=[None, 4])
+    assert n == 4
+    demos, args = read_demos(tmp_path / "m.hdf5")
+    assert [(d["seed"], len(d["actions"])) for d in demos] == [(1, 9), (2, 3), (3, 4), (5, 2)]
+    assert args["merged_from"][1]["max_steps"] == 4 and args["merged_from"][1]["kept"] == 2
+    assert "max_steps" not in args["merged_from"][0]
+    with pytest.raises(S2RError, match="1 max_steps entries for 2 input files"):
+        merge_demo_files([tmp_path / "a.hdf5", tmp_path / "b.hdf5"], tmp_path / "x.hdf5", max_steps=[4])
+    with pytest.raises(S2RError, match="max_steps entry 0 must be a positive integer"):
+        merge_demo_files([tmp_path / "a.hdf5", tmp_path / "b.hdf5"], tmp_path / "x.hdf5", max_steps=[None, 0])
+    assert not (tmp_path / "x.hdf5").exists()

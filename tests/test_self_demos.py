@@ -54,6 +54,21 @@ def test_successes_are_written_as_plan_start_demos_that_replay(bench, tmp_path, 
         sum(x["plan_start"].sum() for x in demos if x["seed"] != QUICK))
 
 
+def test_keep_max_steps_writes_only_the_faster_successes(bench, tmp_path, capsys):
+    """Seed 8241 is solved in 138 steps: with ``--keep-max-steps 100`` it counts as a success
+    and is not written; the file holds no demonstration."""
+    import json
+
+    out = tmp_path / "fast.hdf5"
+    assert bench.main(["--checkpoint", str(OURS), "--seeds", str(QUICK), "--max-steps", "200",
+                       "--keep-max-steps", "100", "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["successes"] == 1 and res["written"] == 0 and res["steps_written"] == 0
+    assert res["per_episode"][0]["steps"] > 100
+    demos, meta = read_demos(out)
+    assert demos == [] and meta["keep_max_steps"] == 100
+
+
 @pytest.mark.parametrize("args, message", [
     (["--seeds", "100000-100001"], "test seed"),
     (["--seeds", "5400-5401"], "validation seeds"),
@@ -68,6 +83,8 @@ def test_successes_are_written_as_plan_start_demos_that_replay(bench, tmp_path, 
     (["--seeds", "abc"], "expected A-B"),
     (["--seeds", ""], "expected A-B"),
     (["--seeds", "8000", "--workers", "-1"], "--workers (-1)"),
+    (["--seeds", "8000", "--keep-max-steps", "0"], "--keep-max-steps (0)"),
+    (["--seeds", "8000", "--max-steps", "200", "--keep-max-steps", "300"], "--keep-max-steps (300)"),
 ])
 def test_bad_input_is_refused_before_any_rollout(bench, tmp_path, capsys, args, message):
     argv = ["--checkpoint", str(OURS), "--out", str(tmp_path / "x.hdf5")] + args

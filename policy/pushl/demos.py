@@ -31,7 +31,7 @@ import json
 import os
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -336,15 +336,29 @@ def read_demos(path: str | os.PathLike) -> tuple[list[dict[str, Any]], dict[str,
     return out, env_args
 
 
-def merge_demo_files(inputs: list[str | os.PathLike], out: str | os.PathLike, limit: int | None = None) -> int:
-    """Concatenate demonstration files (duplicate seeds dropped, sorted by seed); returns the count."""
+def merge_demo_files(inputs: list[str | os.PathLike], out: str | os.PathLike, limit: int | None = None,
+                     max_steps: Sequence[int | None] | None = None) -> int:
+    """Concatenate demonstration files (duplicate seeds dropped, sorted by seed); returns the count.
+
+    ``max_steps``: one entry per input, the longest demonstration (control steps at 10 Hz)
+    kept from that file, None keeping all; e.g. ``[None, 340]`` keeps every expert
+    demonstration and only a policy's successes of at most 340 steps (its faster ones). Each
+    source's kept count and cap are recorded in the output's ``merged_from``."""
+    caps = [None] * len(inputs) if max_steps is None else list(max_steps)
+    if len(caps) != len(inputs):
+        raise S2RError(f"merge_demo_files: {len(caps)} max_steps entries for {len(inputs)} input files; give one each")
+    for c in caps:
+        if c is not None and (isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 1):
+            raise S2RError(f"merge_demo_files: max_steps entry {c!r} must be a positive integer or None")
     seen: dict[int, dict[str, Any]] = {}
     sources = []
-    for p in inputs:
+    for p, cap in zip(inputs, caps):
         demos, args = read_demos(p)
+        kept = [d for d in demos if cap is None or len(d["actions"]) <= cap]
         sources.append({"file": Path(p).name, "demos": len(demos), "expert": args.get("expert"),
+                        **({"max_steps": int(cap), "kept": len(kept)} if cap is not None else {}),
                         **({"actor": args["actor"]} if "actor" in args else {})})  # a policy's own rollouts
-        for d in demos:
+        for d in kept:
             seen.setdefault(d["seed"], d)
     demos = [seen[k] for k in sorted(seen)]
     if limit is not None:
