@@ -203,7 +203,46 @@ def test_the_committed_block_frame_checkpoint_plans_with_candidates():
 
 
 def test_the_shipped_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours.pt (session 26) is the goal-conditioned block-frame ``ours``
+    """fixtures/policy/ours.pt (session 29) is the same configuration and training seed (2,
+    step 20000) trained on the 200 expert demonstrations plus the policy's own successes of at
+    most 340 steps (rounds 1 and 2 of self-imitation: 103 demonstrations), exported with the
+    shipped sampling in its config and the rows it was chosen on: a screen on validation seeds
+    5500-5599 (the faster successes 64, all successes 44, session 28's round-1 policy 46, the
+    previous ours.pt 46), then the screen's best against the previous ours.pt on fresh seeds
+    5600-5699 (54 against 29). Never the test seeds."""
+    from pathlib import Path
+
+    from policy.diffusion.checkpoint import load_checkpoint
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+    from policy.diffusion.selection import best_row
+
+    root = Path(__file__).resolve().parent.parent / "fixtures/policy"
+    pol = load_policy_from_checkpoint(root / "ours.pt")
+    assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
+    d = pol.cfg.diffusion
+    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
+    ck = load_checkpoint(root / "ours.pt")
+    assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert (ck["step"], ck["train_config"]["seed"]) == (20000, 2)
+    assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (303, 83269)
+    sel = ck["selection"]
+    assert sel["seeds"] == list(range(5500, 5700)) and sel["sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert not set(sel["seeds"]) & set(range(100000, 100050))  # never the test seeds
+    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
+    screen = [r for r in sel["rows"] if r["stage"] == "screen"]
+    assert all(r["episodes"] == 100 and r["seeds"] == "5500-5599" for r in screen)
+    assert sorted(r["successes"] for r in screen) == [44, 46, 46, 64]
+    assert best_row(screen)["path"] == ck["exported_from"] == "runs/r2_fast340_s2/ema_0020000.pt"
+    confirm = {r["role"]: r for r in sel["rows"] if r["stage"] == "confirm"}
+    assert confirm["challenger"]["path"] == ck["exported_from"]
+    assert confirm["challenger"]["seeds"] == confirm["incumbent"]["seeds"] == "5600-5699"
+    assert (confirm["challenger"]["successes"], confirm["incumbent"]["successes"]) == (54, 29)
+    assert confirm["incumbent"]["path"] == "fixtures/policy/ours_paper.pt"
+
+
+def test_the_paper_protocol_checkpoint_samples_as_it_was_chosen():
+    """fixtures/policy/ours_paper.pt (shipped as ours.pt in sessions 26-28; the paper protocol's
+    row: the 200 expert demonstrations only) is the goal-conditioned block-frame ``ours``
     trained with ``--seed 2`` (``runs/ps200_block_goal_30k_s2``, step 20000), exported with
     the sampling it was judged with (8 candidates at temperature 1) written into its config
     and the rows it was chosen on: a screen of six snapshots (training seeds 0-2, steps 20000
@@ -217,11 +256,11 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     from policy.diffusion.selection import best_row
 
     root = Path(__file__).resolve().parent.parent / "fixtures/policy"
-    pol = load_policy_from_checkpoint(root / "ours.pt")
+    pol = load_policy_from_checkpoint(root / "ours_paper.pt")
     assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
     d = pol.cfg.diffusion
     assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
-    ck = load_checkpoint(root / "ours.pt")
+    ck = load_checkpoint(root / "ours_paper.pt")
     sel = ck["selection"]
     assert sel["sampling"] == {"candidates": 8, "temperature": 1.0}
     assert sel["seeds"] == list(range(5000, 5200))
@@ -251,8 +290,8 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
 
 
 def test_the_shipped_dp_sees_what_the_shipped_ours_sees():
-    """fixtures/policy/dp.pt (session 21), the protocol's dp row, is trained on the same data
-    with the same inputs as ours.pt: block frame and goal error in the condition, one plan
+    """fixtures/policy/dp.pt (session 21), the paper protocol's dp row, is trained on the same data
+    with the same inputs as ours_paper.pt: block frame and goal error in the condition, one plan
     (dp predicts no states to rank); dp_block.pt (session 20) is the same without the goal."""
     from pathlib import Path
 
@@ -260,11 +299,11 @@ def test_the_shipped_dp_sees_what_the_shipped_ours_sees():
     from policy.diffusion.runtime import load_policy_from_checkpoint
 
     root = Path(__file__).resolve().parent.parent / "fixtures/policy"
-    ours, dp = (load_policy_from_checkpoint(root / n).cfg for n in ("ours.pt", "dp.pt"))
+    ours, dp = (load_policy_from_checkpoint(root / n).cfg for n in ("ours_paper.pt", "dp.pt"))
     assert (dp.variant, dp.frame, dp.goal_condition, dp.diffusion.num_candidates) == ("dp", "block", True, 1)
     assert dp.cond_dim == ours.cond_dim == 2 * 30 + 5 + 28
-    data = {n: load_checkpoint(root / n)["dataset"] for n in ("ours.pt", "dp.pt")}
-    assert data["dp.pt"]["episodes"] == data["ours.pt"]["episodes"] == 200
-    assert data["dp.pt"]["samples"] == data["ours.pt"]["samples"]
+    data = {n: load_checkpoint(root / n)["dataset"] for n in ("ours_paper.pt", "dp.pt")}
+    assert data["dp.pt"]["episodes"] == data["ours_paper.pt"]["episodes"] == 200
+    assert data["dp.pt"]["samples"] == data["ours_paper.pt"]["samples"]
     block = load_policy_from_checkpoint(root / "dp_block.pt").cfg
     assert (block.variant, block.frame, block.goal_condition) == ("dp", "block", False)

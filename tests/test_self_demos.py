@@ -16,7 +16,7 @@ from policy.pushl.env import PushLEnv
 from benchmark_module import load_benchmark  # noqa: E402  (tests folder is on sys.path under pytest)
 
 ROOT = Path(__file__).resolve().parent.parent
-OURS = ROOT / "fixtures" / "policy" / "ours.pt"
+OURS = ROOT / "fixtures" / "policy" / "ours_paper.pt"  # session 26-28 ours.pt, which made round 1
 BASE = ROOT / "fixtures" / "demos" / "pushl_expert_plan_starts_1223_15.hdf5"
 #: a training seed the shipped policy solves in 138 steps (session 28's collection), one it does not in 40
 QUICK, SLOW = 8241, 8000
