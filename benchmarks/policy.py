@@ -7,7 +7,8 @@ Diffusion Policy (dp) and the no-inverse-dynamics ablation (ours-no-inv), same s
 ``--ours-no-inv`` defaults to the ours checkpoint with the pusher read-out (the same state
 diffusion network; actions = its predicted pusher positions). Prints a Markdown table and
 writes it into ``benchmarks/policy.md`` (``--md``) between the lines ``BEGIN_MARK`` and
-``END_MARK`` below, keeping the prose around them. Each measured row is merged into
+``END_MARK`` below, keeping the prose around them (``--protocol NAME``: that protocol's own pair
+of markers, :func:`markers`, so one file holds the paper protocol's table and the shipped one's). Each measured row is merged into
 ``--results`` as soon as it is done, re-reading the file first, so two runs with different
 ``--rows`` can share one results file side by side. Runs with one torch thread.
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import re
 import shlex
 import sys
 import time
@@ -29,27 +31,35 @@ if TYPE_CHECKING:
     from policy.diffusion.config import DiffusionConfig
 
 
-BEGIN_MARK = "<!-- benchmarks/policy.py: generated table, begin -->"
-END_MARK = "<!-- benchmarks/policy.py: generated table, end -->"
+def markers(protocol: str | None = None) -> tuple[str, str]:
+    """The (begin, end) marker lines around a generated table; each ``--protocol`` has its own
+    pair, so one Markdown file holds a table per protocol."""
+    tag = f" ({protocol})" if protocol else ""
+    return (f"<!-- benchmarks/policy.py: generated table{tag}, begin -->",
+            f"<!-- benchmarks/policy.py: generated table{tag}, end -->")
 
 
-def splice_generated(md_path: Path, block: str) -> str:
-    """The text of ``md_path`` with the part between ``BEGIN_MARK`` and ``END_MARK`` replaced
-    by ``block`` (markers kept); a missing file gets the block alone.
+BEGIN_MARK, END_MARK = markers()
+
+
+def splice_generated(md_path: Path, block: str, protocol: str | None = None) -> str:
+    """The text of ``md_path`` with the part between the ``protocol``'s markers (:func:`markers`)
+    replaced by ``block`` (markers kept); a missing file gets the block alone.
 
     Raises ``ValueError`` naming the file when it exists without exactly one pair of markers in
     order, so hand-written prose is never overwritten."""
-    wrapped = f"{BEGIN_MARK}\n{block.rstrip()}\n{END_MARK}"
+    begin, end = markers(protocol)
+    wrapped = f"{begin}\n{block.rstrip()}\n{end}"
     if not md_path.is_file():
         return wrapped + "\n"
     text = md_path.read_text()
-    if text.count(BEGIN_MARK) != 1 or text.count(END_MARK) != 1 or text.index(BEGIN_MARK) > text.index(END_MARK):
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
         raise ValueError(
-            f"{md_path}: expected one line {BEGIN_MARK!r} followed later by one line {END_MARK!r} "
+            f"{md_path}: expected one line {begin!r} followed later by one line {end!r} "
             "around the generated table (add them where the table goes, or pass --md to a new file); "
             "nothing was written")
-    head, rest = text.split(BEGIN_MARK, 1)
-    _, tail = rest.split(END_MARK, 1)
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
     return head + wrapped + tail
 
 
@@ -136,7 +146,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rows", default="ours,ours-no-inv,dp",
                     help="rows to measure now; the others are taken from --results (earlier runs, same seeds)")
     ap.add_argument("--results", default=str(ROOT / "benchmarks/policy.json"), help="per-row results (read / updated)")
+    ap.add_argument("--protocol", default=None, metavar="NAME",
+                    help="the table's protocol (e.g. paper, shipped): its own markers in --md and its heading; "
+                         "give each protocol its own --results")
     args = ap.parse_args(argv)
+    if args.protocol is not None and not re.fullmatch(r"[a-z0-9][a-z0-9-]{0,31}", args.protocol):
+        print(f"error: --protocol {args.protocol!r}: expected a short lower-case name such as 'paper' or 'shipped' "
+              "(letters, digits, '-')", file=sys.stderr)
+        return 2
     torch.set_num_threads(1)
     seeds = parse_seed_range(args.seeds)
 
@@ -149,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     wanted = {r.strip() for r in args.rows.split(",") if r.strip()}
     res_path = Path(args.results)
     try:  # the outputs are checked before the work: markers present (or a new file), results readable
-        splice_generated(Path(args.md), "")
+        splice_generated(Path(args.md), "", args.protocol)
         read_results(res_path)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -174,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     order = {"ours": 0, "ours-no-inv": 1, "dp": 2}
     rows.sort(key=lambda r: min((v for k, v in order.items() if r["name"].startswith(k)), default=9))
     lines = [
-        "# Push-L policy benchmark",
+        f"## Protocol: {args.protocol}" if args.protocol else "# Push-L policy benchmark",
         "",
         f"Seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes), at most {args.max_steps} steps, stop on success "
         "(the seed's protocol, `policy.pushl.evaluate`). Paper (Chen et al., ICRA 2025, Push-L): ours 0.793, DP 0.474.",
@@ -208,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     from s2r.core.atomic import write_text_atomic
 
-    write_text_atomic(args.md, splice_generated(Path(args.md), text))
+    write_text_atomic(args.md, splice_generated(Path(args.md), text, args.protocol))
     return 0
 
 

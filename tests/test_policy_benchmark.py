@@ -69,3 +69,22 @@ def test_an_unreadable_results_file_is_refused_before_any_rollout(bench, tmp_pat
     err = capsys.readouterr().err
     assert "r.json: " in err and expected in err
     assert res.read_text() == text and not md.exists()
+
+
+def test_each_protocol_has_its_own_table_in_one_file(bench, tmp_path):
+    """``--protocol shipped`` splices between its own markers and leaves the other table as it is."""
+    paper, shipped = bench.markers("paper"), bench.markers("shipped")
+    assert paper[0] != shipped[0] and "(shipped)" in shipped[0] and bench.markers() == (bench.BEGIN_MARK, bench.END_MARK)
+    md = tmp_path / "policy.md"
+    md.write_text(f"{paper[0]}\npaper table\n{paper[1]}\nprose\n{shipped[0]}\nold\n{shipped[1]}\n")
+    assert bench.splice_generated(md, "new", "shipped") == \
+        f"{paper[0]}\npaper table\n{paper[1]}\nprose\n{shipped[0]}\nnew\n{shipped[1]}\n"
+    with pytest.raises(ValueError, match="generated table \\(dp-only\\), begin"):
+        bench.splice_generated(md, "t", "dp-only")
+
+
+@pytest.mark.parametrize("name", ["Shipped", "a b", "", "x" * 40])
+def test_a_bad_protocol_name_is_refused_before_any_rollout(bench, tmp_path, capsys, name):
+    md = tmp_path / "new.md"
+    assert bench.main(["--rows", "ours", "--protocol", name, "--md", str(md), "--results", str(tmp_path / "r.json")]) == 2
+    assert "--protocol" in capsys.readouterr().err and not md.exists()

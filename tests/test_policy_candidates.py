@@ -202,6 +202,22 @@ def test_the_committed_block_frame_checkpoint_plans_with_candidates():
     assert np.linalg.norm(acts - o[28:30], axis=1).max() < 100.0
 
 
+def _shipped_sampling_checkpoint(name: str) -> dict:
+    """fixtures/policy/NAME: a goal-conditioned block-frame ``ours`` that samples as shipped
+    (best of 8 DDIM x8 plans at temperature 1) with no flags -> its loaded checkpoint dict."""
+    from pathlib import Path
+
+    from policy.diffusion.checkpoint import load_checkpoint
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    path = Path(__file__).resolve().parent.parent / "fixtures/policy" / name
+    pol = load_policy_from_checkpoint(path)
+    assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
+    d = pol.cfg.diffusion
+    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
+    return load_checkpoint(path)
+
+
 def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     """fixtures/policy/ours.pt (session 29) is the same configuration and training seed (2,
     step 20000) trained on the 200 expert demonstrations plus the policy's own successes of at
@@ -210,18 +226,9 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     5500-5599 (the faster successes 64, all successes 44, session 28's round-1 policy 46, the
     previous ours.pt 46), then the screen's best against the previous ours.pt on fresh seeds
     5600-5699 (54 against 29). Never the test seeds."""
-    from pathlib import Path
-
-    from policy.diffusion.checkpoint import load_checkpoint
-    from policy.diffusion.runtime import load_policy_from_checkpoint
     from policy.diffusion.selection import best_row
 
-    root = Path(__file__).resolve().parent.parent / "fixtures/policy"
-    pol = load_policy_from_checkpoint(root / "ours.pt")
-    assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
-    d = pol.cfg.diffusion
-    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
-    ck = load_checkpoint(root / "ours.pt")
+    ck = _shipped_sampling_checkpoint("ours.pt")
     assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
     assert (ck["step"], ck["train_config"]["seed"]) == (20000, 2)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (303, 83269)
@@ -256,11 +263,7 @@ def test_the_paper_protocol_checkpoint_samples_as_it_was_chosen():
     from policy.diffusion.selection import best_row
 
     root = Path(__file__).resolve().parent.parent / "fixtures/policy"
-    pol = load_policy_from_checkpoint(root / "ours_paper.pt")
-    assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
-    d = pol.cfg.diffusion
-    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
-    ck = load_checkpoint(root / "ours_paper.pt")
+    ck = _shipped_sampling_checkpoint("ours_paper.pt")
     sel = ck["selection"]
     assert sel["sampling"] == {"candidates": 8, "temperature": 1.0}
     assert sel["seeds"] == list(range(5000, 5200))
