@@ -7,9 +7,9 @@ Diffusion Policy (dp) and the no-inverse-dynamics ablation (ours-no-inv), same s
 ``--ours-no-inv`` defaults to the ours checkpoint with the pusher read-out (the same state
 diffusion network; actions = its predicted pusher positions). Prints a Markdown table and
 writes it into ``benchmarks/policy.md`` (``--md``) between the lines ``BEGIN_MARK`` and
-``END_MARK`` below, keeping the prose around them (``--protocol NAME``: that protocol's own pair
-of markers, :func:`markers`, so one file holds the paper protocol's table and the shipped one's). Each measured row is merged into
-``--results`` as soon as it is done, re-reading the file first, so two runs with different
+``END_MARK`` below, keeping the prose around them (``--protocol NAME``: that protocol's own
+pair of markers, :func:`markers`, so one file holds the paper protocol's table and the
+shipped one's). Each measured row is merged into ``--results`` as soon as it is done, re-reading the file first, so two runs with different
 ``--rows`` can share one results file side by side. Runs with one torch thread.
 """
 

@@ -152,7 +152,6 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     demos, log = collect_successes(str(ck), seeds, a.max_steps, a.workers, sampling=sampling)
     minutes = (time.perf_counter() - t0) / 60
-    successes = len(demos)
     if a.keep_max_steps is not None:
         demos = [d for d in demos if len(d["actions"]) <= a.keep_max_steps]
     meta = {"actor": f"policy:{ck}", "sampling": sampling, "self_imitation_seeds": a.seeds, "max_steps": a.max_steps,
@@ -164,8 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             own = Path(tmp) / "self.hdf5"
             write_demos(own, demos, **meta)
             merge_demo_files([a.merge_with, own], out)
-    ok = [e["steps"] for e in log if e["success"]]
-    res = {"out": str(out), "episodes": len(log), "successes": successes, "written": len(demos),
+    ok = [e["steps"] for e in log if e["success"]]  # every success's length, written or not
+    res = {"out": str(out), "episodes": len(log), "successes": len(ok), "written": len(demos),
            "keep_max_steps": a.keep_max_steps,
            "mean_steps_success": round(sum(ok) / len(ok), 1) if ok else None,
            "steps_written": int(sum(len(d["actions"]) for d in demos)), "minutes": round(minutes, 1), "workers": a.workers,
@@ -174,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(res))
     else:
         kept = f", {len(demos)} of <= {a.keep_max_steps} steps written" if a.keep_max_steps is not None else ""
-        print(f"self demos: {successes} of {len(log)} rollouts succeeded (mean {res['mean_steps_success']} steps{kept}) "
+        print(f"self demos: {len(ok)} of {len(log)} rollouts succeeded (mean {res['mean_steps_success']} steps{kept}) "
               f"-> {out} in {minutes:.1f} min")
     return 0
 
