@@ -219,7 +219,36 @@ def _shipped_sampling_checkpoint(name: str) -> dict:
 
 
 def test_the_shipped_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours.pt (session 29) is the same configuration and training seed (2,
+    """fixtures/policy/ours.pt (session 30) is the same configuration and training seed (2),
+    run to the end of its 30000-step schedule, on the 200 expert demonstrations plus the
+    policy's own successes of at most 340 steps from four rounds of self-imitation (458
+    demonstrations), exported with the shipped sampling and the rows it was chosen on: a
+    screen on validation seeds 5800-5899 (30000 steps 70, a 45000-step schedule 64, the
+    previous ours.pt, now ours_r2.pt, 53), then the screen's best against ours_r2.pt on
+    fresh seeds 5900-5999 (68 against 49). Never the test seeds."""
+    from policy.diffusion.selection import best_row
+
+    ck = _shipped_sampling_checkpoint("ours.pt")
+    assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, 2, 30000)
+    assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (658, 178007)
+    sel = ck["selection"]
+    assert sel["seeds"] == list(range(5800, 6000)) and sel["sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert not set(sel["seeds"]) & set(range(100000, 100050))  # never the test seeds
+    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
+    screen = [r for r in sel["rows"] if r["stage"] == "screen"]
+    assert all(r["episodes"] == 100 and r["seeds"] == "5800-5899" for r in screen)
+    assert sorted(r["successes"] for r in screen) == [53, 64, 70]
+    assert best_row(screen)["path"] == ck["exported_from"] == "runs/r4_cap340_s2_30000/ema_0030000.pt"
+    confirm = {r["role"]: r for r in sel["rows"] if r["stage"] == "confirm"}
+    assert confirm["challenger"]["path"] == ck["exported_from"]
+    assert confirm["challenger"]["seeds"] == confirm["incumbent"]["seeds"] == "5900-5999"
+    assert (confirm["challenger"]["successes"], confirm["incumbent"]["successes"]) == (68, 49)
+    assert confirm["incumbent"]["path"] == "fixtures/policy/ours_r2.pt"
+
+
+def test_the_session_29_checkpoint_samples_as_it_was_chosen():
+    """fixtures/policy/ours_r2.pt (shipped as ours.pt in session 29) is the same configuration and training seed (2,
     step 20000) trained on the 200 expert demonstrations plus the policy's own successes of at
     most 340 steps (rounds 1 and 2 of self-imitation: 103 demonstrations), exported with the
     shipped sampling in its config and the rows it was chosen on: a screen on validation seeds
@@ -228,7 +257,7 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     5600-5699 (54 against 29). Never the test seeds."""
     from policy.diffusion.selection import best_row
 
-    ck = _shipped_sampling_checkpoint("ours.pt")
+    ck = _shipped_sampling_checkpoint("ours_r2.pt")
     assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
     assert (ck["step"], ck["train_config"]["seed"]) == (20000, 2)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (303, 83269)
