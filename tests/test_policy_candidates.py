@@ -218,6 +218,29 @@ def _shipped_sampling_checkpoint(name: str) -> dict:
     return load_checkpoint(path)
 
 
+def _assert_chosen_by_rollouts(ck: dict, screen_seeds: tuple[int, int], screen: list[int],
+                               confirm_seeds: tuple[int, int], confirm: tuple[int, int], incumbent: str) -> None:
+    """``ck``'s selection record: sampled as shipped, chosen on validation seeds only (never
+    100000-100049), the screen's best (its successes ``screen``, sorted) is the exported
+    snapshot, then it beat ``incumbent`` on fresh seeds (``confirm`` = challenger, incumbent)."""
+    from policy.diffusion.selection import best_row
+
+    (a, b), (c, d) = screen_seeds, confirm_seeds
+    sel = ck["selection"]
+    assert sel["seeds"] == list(range(a, d + 1)) and sel["sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert not set(sel["seeds"]) & set(range(100000, 100050))  # never the test seeds
+    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
+    rows = [r for r in sel["rows"] if r["stage"] == "screen"]
+    assert all(r["episodes"] == 100 and r["seeds"] == f"{a}-{b}" for r in rows)
+    assert sorted(r["successes"] for r in rows) == screen
+    assert best_row(rows)["path"] == ck["exported_from"]
+    roles = {r["role"]: r for r in sel["rows"] if r["stage"] == "confirm"}
+    assert roles["challenger"]["path"] == ck["exported_from"]
+    assert roles["challenger"]["seeds"] == roles["incumbent"]["seeds"] == f"{c}-{d}"
+    assert (roles["challenger"]["successes"], roles["incumbent"]["successes"]) == confirm
+    assert roles["incumbent"]["path"] == incumbent
+
+
 def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     """fixtures/policy/ours.pt (session 30) is the same configuration and training seed (2),
     run to the end of its 30000-step schedule, on the 200 expert demonstrations plus the
@@ -226,54 +249,28 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     screen on validation seeds 5800-5899 (30000 steps 70, a 45000-step schedule 64, the
     previous ours.pt, now ours_r2.pt, 53), then the screen's best against ours_r2.pt on
     fresh seeds 5900-5999 (68 against 49). Never the test seeds."""
-    from policy.diffusion.selection import best_row
-
     ck = _shipped_sampling_checkpoint("ours.pt")
     assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
     assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, 2, 30000)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (658, 178007)
-    sel = ck["selection"]
-    assert sel["seeds"] == list(range(5800, 6000)) and sel["sampling"] == {"candidates": 8, "temperature": 1.0}
-    assert not set(sel["seeds"]) & set(range(100000, 100050))  # never the test seeds
-    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
-    screen = [r for r in sel["rows"] if r["stage"] == "screen"]
-    assert all(r["episodes"] == 100 and r["seeds"] == "5800-5899" for r in screen)
-    assert sorted(r["successes"] for r in screen) == [53, 64, 70]
-    assert best_row(screen)["path"] == ck["exported_from"] == "runs/r4_cap340_s2_30000/ema_0030000.pt"
-    confirm = {r["role"]: r for r in sel["rows"] if r["stage"] == "confirm"}
-    assert confirm["challenger"]["path"] == ck["exported_from"]
-    assert confirm["challenger"]["seeds"] == confirm["incumbent"]["seeds"] == "5900-5999"
-    assert (confirm["challenger"]["successes"], confirm["incumbent"]["successes"]) == (68, 49)
-    assert confirm["incumbent"]["path"] == "fixtures/policy/ours_r2.pt"
+    assert ck["exported_from"] == "runs/r4_cap340_s2_30000/ema_0030000.pt"
+    _assert_chosen_by_rollouts(ck, (5800, 5899), [53, 64, 70], (5900, 5999), (68, 49), "fixtures/policy/ours_r2.pt")
 
 
 def test_the_session_29_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours_r2.pt (shipped as ours.pt in session 29) is the same configuration and training seed (2,
-    step 20000) trained on the 200 expert demonstrations plus the policy's own successes of at
+    """fixtures/policy/ours_r2.pt (shipped as ours.pt in session 29) is the same configuration
+    and training seed (2, step 20000) trained on the 200 expert demonstrations plus the policy's own successes of at
     most 340 steps (rounds 1 and 2 of self-imitation: 103 demonstrations), exported with the
     shipped sampling in its config and the rows it was chosen on: a screen on validation seeds
     5500-5599 (the faster successes 64, all successes 44, session 28's round-1 policy 46, the
     previous ours.pt 46), then the screen's best against the previous ours.pt on fresh seeds
     5600-5699 (54 against 29). Never the test seeds."""
-    from policy.diffusion.selection import best_row
-
     ck = _shipped_sampling_checkpoint("ours_r2.pt")
     assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
     assert (ck["step"], ck["train_config"]["seed"]) == (20000, 2)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (303, 83269)
-    sel = ck["selection"]
-    assert sel["seeds"] == list(range(5500, 5700)) and sel["sampling"] == {"candidates": 8, "temperature": 1.0}
-    assert not set(sel["seeds"]) & set(range(100000, 100050))  # never the test seeds
-    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
-    screen = [r for r in sel["rows"] if r["stage"] == "screen"]
-    assert all(r["episodes"] == 100 and r["seeds"] == "5500-5599" for r in screen)
-    assert sorted(r["successes"] for r in screen) == [44, 46, 46, 64]
-    assert best_row(screen)["path"] == ck["exported_from"] == "runs/r2_fast340_s2/ema_0020000.pt"
-    confirm = {r["role"]: r for r in sel["rows"] if r["stage"] == "confirm"}
-    assert confirm["challenger"]["path"] == ck["exported_from"]
-    assert confirm["challenger"]["seeds"] == confirm["incumbent"]["seeds"] == "5600-5699"
-    assert (confirm["challenger"]["successes"], confirm["incumbent"]["successes"]) == (54, 29)
-    assert confirm["incumbent"]["path"] == "fixtures/policy/ours_paper.pt"
+    assert ck["exported_from"] == "runs/r2_fast340_s2/ema_0020000.pt"
+    _assert_chosen_by_rollouts(ck, (5500, 5599), [44, 46, 46, 64], (5600, 5699), (54, 29), "fixtures/policy/ours_paper.pt")
 
 
 def test_the_paper_protocol_checkpoint_samples_as_it_was_chosen():
@@ -339,3 +336,23 @@ def test_the_shipped_dp_sees_what_the_shipped_ours_sees():
     assert data["dp.pt"]["samples"] == data["ours_paper.pt"]["samples"]
     block = load_policy_from_checkpoint(root / "dp_block.pt").cfg
     assert (block.variant, block.frame, block.goal_condition) == ("dp", "block", False)
+
+
+def test_the_shipped_protocol_dp_has_the_shipped_ours_data_and_steps():
+    """fixtures/policy/dp_shipped.pt (session 30), the shipped protocol's dp row, is trained on
+    the same 658 demonstrations (the same file by fingerprint), inputs, windows and steps as
+    the shipped ours.pt, with one plan per call."""
+    from pathlib import Path
+
+    from policy.diffusion.checkpoint import load_checkpoint
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    root = Path(__file__).resolve().parent.parent / "fixtures/policy"
+    ours, dp = (load_checkpoint(root / n) for n in ("ours.pt", "dp_shipped.pt"))
+    assert dp["dataset"]["fingerprint"] == ours["dataset"]["fingerprint"]
+    assert (dp["dataset"]["episodes"], dp["dataset"]["samples"]) == (658, 178007)
+    assert dp["step"] == ours["step"] == dp["train_config"]["steps"] == 30000
+    for key in ("batch_size", "augment", "windows"):
+        assert dp["train_config"][key] == ours["train_config"][key]
+    cfg = load_policy_from_checkpoint(root / "dp_shipped.pt").cfg
+    assert (cfg.variant, cfg.frame, cfg.goal_condition, cfg.diffusion.num_candidates) == ("dp", "block", True, 1)
