@@ -259,8 +259,9 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
 
 def test_the_session_29_checkpoint_samples_as_it_was_chosen():
     """fixtures/policy/ours_r2.pt (shipped as ours.pt in session 29) is the same configuration
-    and training seed (2, step 20000) trained on the 200 expert demonstrations plus the policy's own successes of at
-    most 340 steps (rounds 1 and 2 of self-imitation: 103 demonstrations), exported with the
+    and training seed (2, step 20000) trained on the 200 expert demonstrations plus the
+    policy's own successes of at most 340 steps (rounds 1 and 2 of self-imitation: 103
+    demonstrations), exported with the
     shipped sampling in its config and the rows it was chosen on: a screen on validation seeds
     5500-5599 (the faster successes 64, all successes 44, session 28's round-1 policy 46, the
     previous ours.pt 46), then the screen's best against the previous ours.pt on fresh seeds
