@@ -15,6 +15,8 @@ file holds that ranking's choices, and only the ones that ended in success.
 ``--merge-with`` writes the union with a demonstrations file instead (duplicate seeds
 dropped, sorted by seed), ready for ``--data``. ``--keep-max-steps N`` writes only the
 successes of at most N steps (the faster ones; session 29 kept those of <= 340 steps).
+``--starts independent-angles`` starts each seed's episode with each block at its own angle
+(:func:`policy.pushl.task.independent_angles_state`; the SPEC reset gives both one angle).
 Test seeds (100000-100049) and the
 validation seeds the levers are judged on (5000-5999) are refused. Session 28's row in
 ``benchmarks/policy_levers.md``.
@@ -40,34 +42,47 @@ VALIDATION_SEEDS = range(5000, 6000)
 
 _POLICY: dict[tuple, Any] = {}  # this process's policy per (checkpoint, sampling)
 
+#: where each seed's episode starts: the SPEC reset, or the same with each block at its own angle
+STARTS = ("seed", "independent-angles")
 
-def _episode(args: tuple[str, dict[str, Any], int, int]) -> tuple[int, Any]:
-    """Worker: one rollout of the checkpoint (loaded once per process)."""
+
+def _episode(args: tuple[str, dict[str, Any], int, int, str]) -> tuple[int, Any]:
+    """Worker: one rollout of the checkpoint (loaded once per process) from the seed's start
+    (``starts``: :data:`STARTS`)."""
     import torch
 
     from policy.diffusion.runtime import load_policy_from_checkpoint
     from policy.pushl.evaluate import run_episode
 
-    checkpoint, sampling, seed, max_steps = args
+    checkpoint, sampling, seed, max_steps, starts = args
     key = (checkpoint, tuple(sorted(sampling.items())))
     if key not in _POLICY:
         torch.set_num_threads(1)
         _POLICY[key] = load_policy_from_checkpoint(checkpoint, diffusion=sampling)
     pol = _POLICY[key]
+    if starts == "independent-angles":
+        from policy.pushl.task import independent_angles_state
+
+        return seed, (run_episode(pol, init_state=independent_angles_state(seed), max_steps=max_steps), pol.cfg.T_a)
     return seed, (run_episode(pol, seed=seed, max_steps=max_steps), pol.cfg.T_a)
 
 
 def collect_successes(checkpoint: str, seeds: list[int], max_steps: int = 500, workers: int = 1,
-                      progress: bool = True, sampling: dict[str, Any] | None = None) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+                      progress: bool = True, sampling: dict[str, Any] | None = None,
+                      starts: str = "seed") -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """(demonstration dicts of the successful episodes in seed order, one summary per episode).
     ``sampling``: :func:`policy.diffusion.config.with_sampling` keywords replacing the
-    checkpoint's own (e.g. ``{"candidates": 8, "temperature": 1.0}`` for an EMA snapshot)."""
+    checkpoint's own (e.g. ``{"candidates": 8, "temperature": 1.0}`` for an EMA snapshot).
+    ``starts``: ``"seed"`` (the SPEC reset of each seed) or ``"independent-angles"``
+    (:func:`policy.pushl.task.independent_angles_state`: each block at its own angle)."""
+    if starts not in STARTS:
+        raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
     import numpy as np
     from tqdm import tqdm
 
     from policy.pushl.demos import demo_from_result
 
-    jobs = [(checkpoint, dict(sampling or {}), s, max_steps) for s in seeds]
+    jobs = [(checkpoint, dict(sampling or {}), s, max_steps, starts) for s in seeds]
     pool = None
     if workers == 1:
         it = map(_episode, jobs)
@@ -113,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--candidates", type=int, default=None,
                     help="plans per call, replacing the checkpoint's (an EMA snapshot holds 1; ours.pt 8)")
     ap.add_argument("--temperature", type=float, default=None, help="initial-noise temperature, replacing the checkpoint's")
+    ap.add_argument("--starts", choices=STARTS, default="seed",
+                    help="seed: the SPEC reset of each seed (both blocks at one angle); independent-angles: the "
+                         "same positions with each block at its own angle (seeds > 50)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     try:
@@ -122,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         if val:
             raise S2RError(f"--seeds: {len(val)} seed(s) from {val[0]} on lie in 5000-5999, the validation seeds the "
                            "levers are judged on; collect on others (e.g. 8000-8399)")
+        if a.starts == "independent-angles" and min(seeds) <= 50:
+            raise S2RError(f"--seeds: --starts independent-angles needs seeds > 50 (got {min(seeds)}: the wall starts "
+                           "have one angle)")
         if not 1 <= a.max_steps <= 10000 or not 1 <= a.workers <= 64:
             raise S2RError(f"--max-steps ({a.max_steps}) must be in 1..10000 and --workers ({a.workers}) in 1..64")
         if a.keep_max_steps is not None and not 1 <= a.keep_max_steps <= a.max_steps:
@@ -150,11 +171,12 @@ def main(argv: list[str] | None = None) -> int:
     from policy.pushl.demos import merge_demo_files, write_demos
 
     t0 = time.perf_counter()
-    demos, log = collect_successes(str(ck), seeds, a.max_steps, a.workers, sampling=sampling)
+    demos, log = collect_successes(str(ck), seeds, a.max_steps, a.workers, sampling=sampling, starts=a.starts)
     minutes = (time.perf_counter() - t0) / 60
     if a.keep_max_steps is not None:
         demos = [d for d in demos if len(d["actions"]) <= a.keep_max_steps]
-    meta = {"actor": f"policy:{ck}", "sampling": sampling, "self_imitation_seeds": a.seeds, "max_steps": a.max_steps,
+    meta = {"actor": f"policy:{ck}", "sampling": sampling, "self_imitation_seeds": a.seeds, "starts": a.starts,
+            "max_steps": a.max_steps,
             **({"keep_max_steps": a.keep_max_steps} if a.keep_max_steps is not None else {})}
     if a.merge_with is None:
         write_demos(out, demos, **meta)
@@ -168,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
            "keep_max_steps": a.keep_max_steps,
            "mean_steps_success": round(sum(ok) / len(ok), 1) if ok else None,
            "steps_written": int(sum(len(d["actions"]) for d in demos)), "minutes": round(minutes, 1), "workers": a.workers,
-           "merged_with": a.merge_with, "per_episode": log}
+           "merged_with": a.merge_with, "starts": a.starts, "per_episode": log}
     if a.json:
         print(json.dumps(res))
     else:

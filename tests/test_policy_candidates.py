@@ -242,14 +242,36 @@ def _assert_chosen_by_rollouts(ck: dict, screen_seeds: tuple[int, int], screen: 
 
 
 def test_the_shipped_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours.pt (session 30) is the same configuration and training seed (2),
+    """fixtures/policy/ours.pt (session 31) is the shipped configuration with a twice wider
+    U-Net (channels 128, 256), training seed 2, run to the end of its 30000-step schedule on
+    the 200 expert demonstrations plus the policy's own successes of at most 340 steps from
+    five rounds of self-imitation (690 of its own, 890 in all), exported with the shipped sampling
+    and the rows it was chosen on: a screen on validation seeds 6300-6399 (80 against the
+    previous ours.pt, now ours_r4.pt, 66), then the same pair on fresh seeds 6400-6499 (78
+    against 66). Never the test seeds."""
+    from pathlib import Path
+
+    from policy.diffusion.runtime import load_policy_from_checkpoint
+
+    ck = _shipped_sampling_checkpoint("ours.pt")
+    assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, 2, 30000)
+    assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (890, 239578)
+    assert ck["exported_from"] == "runs/r5_w128_s2/ema_0030000.pt"
+    pol = load_policy_from_checkpoint(Path(__file__).resolve().parent.parent / "fixtures/policy/ours.pt")
+    assert tuple(pol.cfg.unet.down_dims) == (128, 256)
+    _assert_chosen_by_rollouts(ck, (6300, 6399), [66, 80], (6400, 6499), (78, 66), "fixtures/policy/ours_r4.pt")
+
+
+def test_the_session_30_checkpoint_samples_as_it_was_chosen():
+    """fixtures/policy/ours_r4.pt (shipped as ours.pt in session 30) is the same configuration and training seed (2),
     run to the end of its 30000-step schedule, on the 200 expert demonstrations plus the
     policy's own successes of at most 340 steps from four rounds of self-imitation (458
     demonstrations), exported with the shipped sampling and the rows it was chosen on: a
     screen on validation seeds 5800-5899 (30000 steps 70, a 45000-step schedule 64, the
     previous ours.pt, now ours_r2.pt, 53), then the screen's best against ours_r2.pt on
     fresh seeds 5900-5999 (68 against 49). Never the test seeds."""
-    ck = _shipped_sampling_checkpoint("ours.pt")
+    ck = _shipped_sampling_checkpoint("ours_r4.pt")
     assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
     assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, 2, 30000)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (658, 178007)
@@ -340,8 +362,8 @@ def test_the_shipped_dp_sees_what_the_shipped_ours_sees():
 
 
 def test_the_shipped_protocol_dp_has_the_shipped_ours_data_and_steps():
-    """fixtures/policy/dp_shipped.pt (session 30), the shipped protocol's dp row, is trained on
-    the same 658 demonstrations (the same file by fingerprint), inputs, windows and steps as
+    """fixtures/policy/dp_shipped.pt (session 31), the shipped protocol's dp row, is trained on
+    the same 890 demonstrations (the same file by fingerprint), inputs, windows and steps as
     the shipped ours.pt, with one plan per call."""
     from pathlib import Path
 
@@ -351,7 +373,7 @@ def test_the_shipped_protocol_dp_has_the_shipped_ours_data_and_steps():
     root = Path(__file__).resolve().parent.parent / "fixtures/policy"
     ours, dp = (load_checkpoint(root / n) for n in ("ours.pt", "dp_shipped.pt"))
     assert dp["dataset"]["fingerprint"] == ours["dataset"]["fingerprint"]
-    assert (dp["dataset"]["episodes"], dp["dataset"]["samples"]) == (658, 178007)
+    assert (dp["dataset"]["episodes"], dp["dataset"]["samples"]) == (890, 239578)
     assert dp["step"] == ours["step"] == dp["train_config"]["steps"] == 30000
     for key in ("batch_size", "augment", "windows"):
         assert dp["train_config"][key] == ours["train_config"][key]

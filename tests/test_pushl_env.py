@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import shapely.ops
 
 from policy.pushl.env import PushLEnv
@@ -15,6 +17,7 @@ from policy.pushl.task import (
     GOAL_POLYGONS,
     OBS_DIM,
     evaluate_poses,
+    independent_angles_state,
     observation_from_state,
     reset_state,
 )
@@ -119,6 +122,25 @@ def test_reset_distribution_matches_spec() -> None:
         assert st[2] == angle and st[5] == angle
     st = reset_state(19)
     assert 60 <= st[0] < 450 and 430 <= st[1] < 450
+
+
+@given(st.integers(51, 2**31 - 2))
+@settings(max_examples=40, deadline=None)
+def test_independent_angles_keep_the_seed_positions_and_turn_only_l1(seed: int) -> None:
+    s, base = independent_angles_state(seed), reset_state(seed)
+    assert np.array_equal(s[[0, 1, 2, 3, 4, 6, 7]], base[[0, 1, 2, 3, 4, 6, 7]])  # L1's angle alone changes
+    rs = np.random.RandomState(seed)
+    rs.randn()
+    assert s[5] == rs.randn() * 2 * np.pi - np.pi
+
+
+def test_independent_angles_differ_and_refuse_the_wall_seeds() -> None:
+    starts = np.array([independent_angles_state(s) for s in range(1000, 4000)])
+    # two independent N(-pi, (2 pi)^2) angles: uncorrelated, their difference has sd 2 pi sqrt(2) = 8.9 rad
+    assert abs(np.corrcoef(starts[:, 2], starts[:, 5])[0, 1]) < 0.06
+    assert 8.4 < np.std(starts[:, 5] - starts[:, 2]) < 9.4
+    with pytest.raises(ValueError, match="seed 50 must be > 50"):
+        independent_angles_state(50)
 
 
 def test_set_state_reads_back_exactly(env: PushLEnv) -> None:

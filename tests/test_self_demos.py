@@ -69,6 +69,27 @@ def test_keep_max_steps_writes_only_the_faster_successes(bench, tmp_path, capsys
     assert demos == [] and meta["keep_max_steps"] == 100
 
 
+def test_independent_angle_starts_are_rolled_out_and_recorded(bench, tmp_path, capsys):
+    """``--starts independent-angles``: the episode starts at
+    :func:`policy.pushl.task.independent_angles_state` (L1 at its own angle), and the file says so."""
+    import json
+
+    from policy.pushl.task import independent_angles_state, reset_state
+
+    seed, (r, T_a) = bench._episode((str(OURS), {}, QUICK, 2, "independent-angles"))
+    assert seed == QUICK and T_a == 4 and r.steps == 2
+    assert np.array_equal(r.init_state, independent_angles_state(QUICK))
+    assert r.init_state[5] != reset_state(QUICK)[5]
+    out = tmp_path / "ia.hdf5"
+    assert bench.main(["--checkpoint", str(OURS), "--seeds", str(QUICK), "--max-steps", "2",
+                       "--starts", "independent-angles", "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["starts"] == "independent-angles" and res["successes"] == 0
+    assert read_demos(out)[1]["starts"] == "independent-angles"
+    with pytest.raises(ValueError, match="starts must be one of"):
+        bench.collect_successes(str(OURS), [QUICK], 2, starts="sideways", progress=False)
+
+
 @pytest.mark.parametrize("args, message", [
     (["--seeds", "100000-100001"], "test seed"),
     (["--seeds", "5400-5401"], "validation seeds"),
@@ -85,6 +106,7 @@ def test_keep_max_steps_writes_only_the_faster_successes(bench, tmp_path, capsys
     (["--seeds", "8000", "--workers", "-1"], "--workers (-1)"),
     (["--seeds", "8000", "--keep-max-steps", "0"], "--keep-max-steps (0)"),
     (["--seeds", "8000", "--max-steps", "200", "--keep-max-steps", "300"], "--keep-max-steps (300)"),
+    (["--seeds", "40-60", "--starts", "independent-angles"], "needs seeds > 50"),
 ])
 def test_bad_input_is_refused_before_any_rollout(bench, tmp_path, capsys, args, message):
     argv = ["--checkpoint", str(OURS), "--out", str(tmp_path / "x.hdf5")] + args

@@ -167,6 +167,24 @@ def reset_state(seed: int) -> NDArray[np.float64]:
 
 
 
+def independent_angles_state(seed: int) -> NDArray[np.float64]:
+    """A start (8,) like :func:`reset_state`'s for ``seed`` > 50 but with each block at its own
+    angle: not the SPEC's reset distribution (there both blocks share one angle), the one a
+    person placing two blocks on a table gives.
+
+    Positions and the agent as :func:`reset_state` (the same draws); L0's angle is the SPEC's
+    (``RandomState(seed).randn() * 2 pi - pi``), L1's the next draw of that stream, scaled the
+    same way (rad). Raises ValueError for seeds <= 50 (the wall starts have no free angle)."""
+    seed = int(seed)
+    if seed <= 50:
+        raise ValueError(f"independent_angles_state: seed {seed} must be > 50 (seeds <= 50 start at a wall, one angle)")
+    state = reset_state(seed)
+    rs = np.random.RandomState(seed)
+    rs.randn()  # L0's angle, as reset_state draws it
+    state[5] = float(rs.randn() * 2 * np.pi - np.pi)
+    return state
+
+
 def summarize_episodes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """The seed's evaluation statistics (SPEC section 3) over per-episode summaries, each
     with ``success`` (bool), ``max_reward`` (float) and ``steps`` (int).
