@@ -63,8 +63,10 @@ def _episode(args: tuple[str, dict[str, Any], int, int, str]) -> tuple[int, Any]
     if starts == "independent-angles":
         from policy.pushl.task import independent_angles_state
 
-        return seed, (run_episode(pol, init_state=independent_angles_state(seed), max_steps=max_steps), pol.cfg.T_a)
-    return seed, (run_episode(pol, seed=seed, max_steps=max_steps), pol.cfg.T_a)
+        start = {"init_state": independent_angles_state(seed)}
+    else:
+        start = {"seed": seed}
+    return seed, (run_episode(pol, max_steps=max_steps, **start), pol.cfg.T_a)
 
 
 def collect_successes(checkpoint: str, seeds: list[int], max_steps: int = 500, workers: int = 1,
