@@ -249,17 +249,12 @@ def test_the_shipped_checkpoint_samples_as_it_was_chosen():
     and the rows it was chosen on: a screen on validation seeds 6300-6399 (80 against the
     previous ours.pt, now ours_r4.pt, 66), then the same pair on fresh seeds 6400-6499 (78
     against 66). Never the test seeds."""
-    from pathlib import Path
-
-    from policy.diffusion.runtime import load_policy_from_checkpoint
-
     ck = _shipped_sampling_checkpoint("ours.pt")
     assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
     assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, 2, 30000)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (890, 239578)
     assert ck["exported_from"] == "runs/r5_w128_s2/ema_0030000.pt"
-    pol = load_policy_from_checkpoint(Path(__file__).resolve().parent.parent / "fixtures/policy/ours.pt")
-    assert tuple(pol.cfg.unet.down_dims) == (128, 256)
+    assert tuple(ck["policy_config"]["unet"]["down_dims"]) == (128, 256)
     _assert_chosen_by_rollouts(ck, (6300, 6399), [66, 80], (6400, 6499), (78, 66), "fixtures/policy/ours_r4.pt")
 
 
