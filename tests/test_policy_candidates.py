@@ -241,37 +241,29 @@ def _assert_chosen_by_rollouts(ck: dict, screen_seeds: tuple[int, int], screen: 
     assert roles["incumbent"]["path"] == incumbent
 
 
-def test_the_shipped_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours.pt (session 32) is session 31's configuration (the U-Net with
-    channels 128, 256 on the 890 demonstrations of five rounds of self-imitation, 30000 steps)
-    drawn again with training seed 3, exported with the shipped sampling and the rows it was
-    chosen on: a screen on validation seeds 6750-6849 (79 against session 31's ours.pt, now
-    ours_w128_s2.pt, 74), then the same pair on fresh seeds 6850-6949 (76 against 74). Never
-    the test seeds."""
-    ck = _shipped_sampling_checkpoint("ours.pt")
+@pytest.mark.parametrize("name, train_seed, screen_seeds, screen, confirm_seeds, confirm, incumbent", [
+    # session 32, the shipped ours.pt: training seed 3, screened 79 against session 31's
+    # ours.pt (now ours_w128_s2.pt) 74 on 6750-6849, then 76 against 74 on 6850-6949
+    ("ours.pt", 3, (6750, 6849), [74, 79], (6850, 6949), (76, 74), "fixtures/policy/ours_w128_s2.pt"),
+    # session 31 (shipped as ours.pt then): training seed 2, 80 against session 30's ours.pt
+    # (now ours_r4.pt) 66 on 6300-6399, then 78 against 66 on 6400-6499
+    ("ours_w128_s2.pt", 2, (6300, 6399), [66, 80], (6400, 6499), (78, 66), "fixtures/policy/ours_r4.pt"),
+])
+def test_the_wide_checkpoints_sample_as_they_were_chosen(name, train_seed, screen_seeds, screen, confirm_seeds,
+                                                         confirm, incumbent):
+    """The two wide checkpoints (sessions 31-32) are the shipped configuration with a twice wider
+    U-Net (channels 128, 256), run to the end of its 30000-step schedule on the 200 expert
+    demonstrations plus the policy's own successes of at most 340 steps from five rounds of
+    self-imitation (690 of its own, 890 in all), exported with the shipped sampling and the rows
+    each was chosen on: a screen against the then shipped ours.pt on validation seeds, then the
+    same pair on fresh seeds. Never the test seeds."""
+    ck = _shipped_sampling_checkpoint(name)
     assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
-    assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, 3, 30000)
+    assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, train_seed, 30000)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (890, 239578)
-    assert ck["exported_from"] == "runs/r5_w128_s3/ema_0030000.pt"
+    assert ck["exported_from"] == f"runs/r5_w128_s{train_seed}/ema_0030000.pt"
     assert tuple(ck["policy_config"]["unet"]["down_dims"]) == (128, 256)
-    _assert_chosen_by_rollouts(ck, (6750, 6849), [74, 79], (6850, 6949), (76, 74), "fixtures/policy/ours_w128_s2.pt")
-
-
-def test_the_session_31_checkpoint_samples_as_it_was_chosen():
-    """fixtures/policy/ours_w128_s2.pt (shipped as ours.pt in session 31) is the shipped
-    configuration with a twice wider U-Net (channels 128, 256), training seed 2, run to the end
-    of its 30000-step schedule on the 200 expert demonstrations plus the policy's own successes
-    of at most 340 steps from five rounds of self-imitation (690 of its own, 890 in all),
-    exported with the shipped sampling and the rows it was chosen on: a screen on validation
-    seeds 6300-6399 (80 against the previous ours.pt, now ours_r4.pt, 66), then the same pair
-    on fresh seeds 6400-6499 (78 against 66). Never the test seeds."""
-    ck = _shipped_sampling_checkpoint("ours_w128_s2.pt")
-    assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
-    assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, 2, 30000)
-    assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (890, 239578)
-    assert ck["exported_from"] == "runs/r5_w128_s2/ema_0030000.pt"
-    assert tuple(ck["policy_config"]["unet"]["down_dims"]) == (128, 256)
-    _assert_chosen_by_rollouts(ck, (6300, 6399), [66, 80], (6400, 6499), (78, 66), "fixtures/policy/ours_r4.pt")
+    _assert_chosen_by_rollouts(ck, screen_seeds, screen, confirm_seeds, confirm, incumbent)
 
 
 def test_the_session_30_checkpoint_samples_as_it_was_chosen():
