@@ -52,7 +52,7 @@ def planning_windows(demos: Path, T_s: int, count: int) -> list[np.ndarray]:
     return out
 
 
-def _positive_ints(text: str) -> list[int] | None:
+def positive_ints(text: str) -> list[int] | None:
     """A comma list of integers >= 1 ("1,8,16" -> [1, 8, 16]); None if it is empty or holds anything else."""
     try:
         values = [int(x) for x in text.split(",") if x.strip()]
@@ -69,7 +69,7 @@ def _candidate_specs(text: str) -> list[tuple[int, int]] | None:
         if not tok:
             continue
         n_text, slash, k_text = tok.partition("/")
-        n, k = _positive_ints(n_text), _positive_ints(k_text) if slash else [0]
+        n, k = positive_ints(n_text), positive_ints(k_text) if slash else [0]
         if n is None or k is None or len(n) != 1 or len(k) != 1 or k[0] > n[0]:
             return None
         out.append((n[0], k[0]))
@@ -94,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     ns = _candidate_specs(args.candidates)
-    steps: list[int | None] | None = [None] if args.inference_steps is None else _positive_ints(args.inference_steps)
-    threads = _positive_ints(args.threads)
+    steps: list[int | None] | None = [None] if args.inference_steps is None else positive_ints(args.inference_steps)
+    threads = positive_ints(args.threads)
     for flag, value, parsed in (("--candidates", args.candidates, ns), ("--inference-steps", args.inference_steps, steps),
                                 ("--threads", args.threads, threads)):
         if parsed is None:
