@@ -202,9 +202,9 @@ def test_the_committed_block_frame_checkpoint_plans_with_candidates():
     assert np.linalg.norm(acts - o[28:30], axis=1).max() < 100.0
 
 
-def _shipped_sampling_checkpoint(name: str) -> dict:
+def _shipped_sampling_checkpoint(name: str, temperature: float = 1.0) -> dict:
     """fixtures/policy/NAME: a goal-conditioned block-frame ``ours`` that samples as shipped
-    (best of 8 DDIM x8 plans at temperature 1) with no flags -> its loaded checkpoint dict."""
+    (best of 8 DDIM x8 plans at ``temperature``) with no flags -> its loaded checkpoint dict."""
     from pathlib import Path
 
     from policy.diffusion.checkpoint import load_checkpoint
@@ -214,7 +214,7 @@ def _shipped_sampling_checkpoint(name: str) -> dict:
     pol = load_policy_from_checkpoint(path)
     assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
     d = pol.cfg.diffusion
-    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, 1.0, 8)
+    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, temperature, 8)
     return load_checkpoint(path)
 
 
@@ -241,29 +241,50 @@ def _assert_chosen_by_rollouts(ck: dict, screen_seeds: tuple[int, int], screen: 
     assert roles["incumbent"]["path"] == incumbent
 
 
-@pytest.mark.parametrize("name, train_seed, screen_seeds, screen, confirm_seeds, confirm, incumbent", [
+@pytest.mark.parametrize("name, temperature, train_seed, screen_seeds, screen, confirm_seeds, confirm, incumbent", [
     # session 32, the shipped ours.pt: training seed 3, screened 79 against session 31's
-    # ours.pt (now ours_w128_s2.pt) 74 on 6750-6849, then 76 against 74 on 6850-6949
-    ("ours.pt", 3, (6750, 6849), [74, 79], (6850, 6949), (76, 74), "fixtures/policy/ours_w128_s2.pt"),
+    # ours.pt (now ours_w128_s2.pt) 74 on 6750-6849, then 76 against 74 on 6850-6949, both at
+    # temperature 1; exported at 0.75 since session 33 (test below)
+    ("ours.pt", 0.75, 3, (6750, 6849), [74, 79], (6850, 6949), (76, 74), "fixtures/policy/ours_w128_s2.pt"),
     # session 31 (shipped as ours.pt then): training seed 2, 80 against session 30's ours.pt
     # (now ours_r4.pt) 66 on 6300-6399, then 78 against 66 on 6400-6499
-    ("ours_w128_s2.pt", 2, (6300, 6399), [66, 80], (6400, 6499), (78, 66), "fixtures/policy/ours_r4.pt"),
+    ("ours_w128_s2.pt", 1.0, 2, (6300, 6399), [66, 80], (6400, 6499), (78, 66), "fixtures/policy/ours_r4.pt"),
 ])
-def test_the_wide_checkpoints_sample_as_they_were_chosen(name, train_seed, screen_seeds, screen, confirm_seeds,
-                                                         confirm, incumbent):
+def test_the_wide_checkpoints_sample_as_they_were_chosen(name, temperature, train_seed, screen_seeds, screen,
+                                                         confirm_seeds, confirm, incumbent):
     """The two wide checkpoints (sessions 31-32) are the shipped configuration with a twice wider
     U-Net (channels 128, 256), run to the end of its 30000-step schedule on the 200 expert
     demonstrations plus the policy's own successes of at most 340 steps from five rounds of
     self-imitation (690 of its own, 890 in all), exported with the shipped sampling and the rows
     each was chosen on: a screen against the then shipped ours.pt on validation seeds, then the
     same pair on fresh seeds. Never the test seeds."""
-    ck = _shipped_sampling_checkpoint(name)
-    assert ck["exported_sampling"] == {"candidates": 8, "temperature": 1.0}
+    ck = _shipped_sampling_checkpoint(name, temperature)
+    assert ck["exported_sampling"] == {"candidates": 8, "temperature": temperature}
     assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, train_seed, 30000)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (890, 239578)
     assert ck["exported_from"] == f"runs/r5_w128_s{train_seed}/ema_0030000.pt"
     assert tuple(ck["policy_config"]["unet"]["down_dims"]) == (128, 256)
     _assert_chosen_by_rollouts(ck, screen_seeds, screen, confirm_seeds, confirm, incumbent)
+
+
+def test_the_shipped_checkpoint_samples_at_the_temperature_chosen_by_rollouts():
+    """Session 33: the shipped ours.pt (the same weights as session 32's) samples its 8 plans at
+    initial-noise temperature 0.75, chosen on validation seeds only: 151 against 1.0's 143 on
+    6950-7149, again 155 against 141 on fresh seeds 7150-7349; then 0.5 tied 0.75 (162 and
+    162 on 7350-7549), and a tie keeps the incumbent. Never the test seeds."""
+    ck = _shipped_sampling_checkpoint("ours.pt", 0.75)
+    assert ck["exported_from"] == "runs/r5_w128_s3/ema_0030000.pt"
+    sel = ck["sampling_selection"]
+    assert sel["sampling"] == {"candidates": 8, "temperature": 0.75} and sel["max_steps"] == 500
+    assert sel["seeds"] == list(range(6950, 7550)) and not set(sel["seeds"]) & set(range(100000, 100050))
+    got = {(r["stage"], r["sampling"]["temperature"]): (r["seeds"], r["episodes"], r["successes"]) for r in sel["rows"]}
+    assert got == {("screen", 0.75): ("6950-7149", 200, 151), ("screen", 1.0): ("6950-7149", 200, 143),
+                   ("confirm", 0.75): ("7150-7349", 200, 155), ("confirm", 1.0): ("7150-7349", 200, 141),
+                   ("screen 2", 0.5): ("7350-7549", 200, 162), ("screen 2", 0.75): ("7350-7549", 200, 162)}
+    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
+    for stage in ("screen", "confirm", "screen 2"):  # the exported temperature won or tied every stage it was in
+        rows = {r["sampling"]["temperature"]: r["successes"] for r in sel["rows"] if r["stage"] == stage}
+        assert rows[0.75] == max(rows.values())
 
 
 def test_the_session_30_checkpoint_samples_as_it_was_chosen():

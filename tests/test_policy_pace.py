@@ -115,7 +115,7 @@ def test_the_sampling_flags_reach_the_policy_checkpoint_only():
     d = load_policy(str(ROOT / "fixtures/policy/ours.pt"), diffusion={"candidates": 3, "temperature": 0.7}).cfg.diffusion
     assert (d.num_candidates, d.init_noise_temperature) == (3, 0.7)
     d = load_policy(str(ROOT / "fixtures/policy/ours.pt")).cfg.diffusion
-    assert (d.num_candidates, d.init_noise_temperature) == (8, 1.0)  # the shipped config's
+    assert (d.num_candidates, d.init_noise_temperature) == (8, 0.75)  # the shipped config's (session 33)
 
 
 def test_the_benchmark_reports_the_sampling_it_gave_the_policy(capsys):
