@@ -11,7 +11,8 @@ the least a call can cost with this network on this core, whatever the rest of t
 Per batch size, interleaved pass by pass on the same random inputs:
 
 - ``eager`` (the baseline): the U-Net module as trained, under ``torch.inference_mode``;
-- ``traced``: the TorchScript-traced, frozen copy the runtime plans with (the shipped path);
+- ``traced``: the TorchScript-traced, frozen copy the runtime plans with
+  (:func:`policy.diffusion.runtime.traced_unet`, the shipped path);
 - ``bf16``: the traced copy under ``torch.autocast("cpu", torch.bfloat16)`` (not used by the
   runtime; its largest output error relative to the largest fp32 output is printed).
 
@@ -29,7 +30,6 @@ import json
 import platform
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     from torch.utils.flop_counter import FlopCounterMode
 
     from policy.diffusion.checkpoint import load_checkpoint
-    from policy.diffusion.runtime import model_from_checkpoint
+    from policy.diffusion.runtime import model_from_checkpoint, traced_unet
     from s2r.core.errors import S2RError
 
     try:
@@ -101,11 +101,7 @@ def main(argv: list[str] | None = None) -> int:
             x.append(torch.randn(b, cfg.cond_dim, generator=gen))
         return tuple(x)
 
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # TorchScript deprecation / tracer notes
-        ex = inputs(1)
-        traced = torch.jit.freeze(torch.jit.trace(unet, ex))
-        bf16 = torch.jit.freeze(torch.jit.trace(Autocast(unet).eval(), ex))
+    traced, bf16 = traced_unet(cfg, unet), traced_unet(cfg, Autocast(unet))
     variants = {"eager": unet, "traced": traced, "bf16": bf16}
 
     M, K, N = MATMUL_SHAPE

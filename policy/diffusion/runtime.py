@@ -127,15 +127,7 @@ class DiffusionPolicy:
         if not self.trace:
             return None
         if self._net is None:
-            cfg = self.cfg
-            ex = [torch.zeros(1, cfg.T_p, cfg.state_dim if cfg.uses_states else cfg.action_dim), torch.zeros(1, dtype=torch.long)]
-            if cfg.obs_global_cond:
-                ex.append(torch.zeros(1, cfg.cond_dim))
-            with torch.no_grad(), warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # TorchScript deprecation / tracer notes
-                self._net = torch.jit.freeze(torch.jit.trace(self.model.unet.eval(), tuple(ex)))
-                for _ in range(3):  # the TorchScript executor optimises during its first runs
-                    self._net(*ex)
+            self._net = traced_unet(self.cfg, self.model.unet)
         return self._net
 
     def plan(self, obs_window: np.ndarray) -> np.ndarray:
@@ -152,6 +144,23 @@ class DiffusionPolicy:
                 **self.sample_kw,
             )
         return acts[0].numpy()
+
+
+def traced_unet(cfg: PolicyConfig, net: torch.nn.Module) -> Any:
+    """The TorchScript-traced, frozen copy of ``net`` (the U-Net of a model with config ``cfg``,
+    or a module with its call signature: noisy sequence (B, T_p, C), step (B,)[, condition
+    (B, cond_dim)]) that :class:`DiffusionPolicy` plans with: traced at batch 1, callable at any
+    batch, the same numbers with ~2-3x less Python overhead at batch 1 on CPU. Runs it three
+    times first (the TorchScript executor optimises during its first runs)."""
+    ex = [torch.zeros(1, cfg.T_p, cfg.state_dim if cfg.uses_states else cfg.action_dim), torch.zeros(1, dtype=torch.long)]
+    if cfg.obs_global_cond:
+        ex.append(torch.zeros(1, cfg.cond_dim))
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchScript deprecation / tracer notes
+        traced = torch.jit.freeze(torch.jit.trace(net.eval(), tuple(ex)))
+        for _ in range(3):
+            traced(*ex)
+    return traced
 
 
 def sampled_config(data: dict[str, Any], diffusion: dict[str, Any] | None = None) -> PolicyConfig:
