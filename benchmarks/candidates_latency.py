@@ -3,18 +3,19 @@ plans and runs the one nearest the goal (``--candidates N``), against one plan (
 the baseline) in the same run.
 
     python benchmarks/candidates_latency.py [--checkpoint fixtures/policy/ours.pt]
-        [--candidates 1,8,16,8/4] [--cut-after S] [--inference-steps 8,4] [--threads 1,2] [--calls 200]
-        [--temperature T] [--json]
+        [--candidates 1,8,16,8/4] [--cut-after S] [--inference-steps 8,4] [--samplers ddim,dpmpp2m]
+        [--threads 1,2] [--calls 200] [--temperature T] [--json]
 
 Every N plans from the same observation windows, interleaved (each window planned by every
 N in turn): the first ``--calls`` planning windows (T_s observations each) of the held-out
 demonstrations, in file order, through
 :class:`policy.diffusion.runtime.DiffusionPolicy` with its traced U-Net, as the closed loop
-calls it. ``--inference-steps`` times every N at each of the listed DDIM step counts as well
-(default: the checkpoint's own only), and ``--threads`` at each listed torch thread count
+calls it. ``--inference-steps`` times every N at each of the listed denoising step counts as
+well (default: the checkpoint's own only), ``--samplers`` with each listed sampler (default:
+the checkpoint's), and ``--threads`` at each listed torch thread count
 (default 1, the closed loop's; the count is set before every call, so the rows stay
-interleaved); the baseline is the first row, one plan at the first step count and thread
-count. ``N/K`` samples N plans and cuts them to the K nearest the goal after ``--cut-after``
+interleaved); the baseline is the first row, one plan at the first step count, sampler and
+thread count. ``N/K`` samples N plans and cuts them to the K nearest the goal after ``--cut-after``
 denoising steps (:attr:`policy.diffusion.config.DiffusionConfig.candidates_kept`; default: the
 checkpoint's step); a plain N denoises all N to the end. Prints the median and p95 per row;
 the issue's budget is 50 ms per planning call.
@@ -38,14 +39,15 @@ sys.path.insert(0, str(ROOT))
 BUDGET_MS = 50.0
 
 
-def planning_windows(demos: Path, T_s: int, count: int) -> list[np.ndarray]:
-    """The first ``count`` windows (T_s, 30) of the demonstrations' observations, sim units."""
+def planning_windows(demos: Path, T_s: int, count: int, every: int = 1) -> list[np.ndarray]:
+    """The first ``count`` windows (T_s, 30) of the demonstrations' observations, sim units,
+    one every ``every`` steps of each demonstration (in file order)."""
     from policy.pushl.demos import read_demos
 
     out: list[np.ndarray] = []
     for d in read_demos(demos)[0]:
         obs = np.concatenate([d["keypoints"], d["agent_pos"]], axis=1)
-        for t in range(T_s - 1, len(obs)):
+        for t in range(T_s - 1, len(obs), every):
             out.append(obs[t - T_s + 1 : t + 1])
             if len(out) == count:
                 return out
@@ -76,10 +78,17 @@ def _candidate_specs(text: str) -> list[tuple[int, int]] | None:
     return out or None
 
 
+def add_planning_source_args(ap: argparse.ArgumentParser) -> None:
+    """``--checkpoint`` (default the shipped ``ours.pt``) and ``--demos`` (default the 12
+    held-out demonstrations, whose observation windows the planning calls are made from)."""
+    ap.add_argument("--checkpoint", type=Path, default=ROOT / "fixtures/policy/ours.pt")
+    ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5",
+                    help="demonstrations whose observation windows are planned from (default: the 12 held-out ones)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", type=Path, default=ROOT / "fixtures/policy/ours.pt")
-    ap.add_argument("--demos", type=Path, default=ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5")
+    add_planning_source_args(ap)
     ap.add_argument("--candidates", default="1,8,16",
                     help="comma list of N, or N/K for N plans cut to K after --cut-after steps "
                          "(1 = the baseline; default 1,8,16)")
@@ -87,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="denoising steps before an N/K row's cut (default: the checkpoint's)")
     ap.add_argument("--inference-steps", default=None,
                     help="comma list of DDIM step counts, each timed with every N (default: the checkpoint's)")
+    ap.add_argument("--samplers", default=None,
+                    help="comma list of samplers (ddim, ddpm, dpmpp2m), each timed with every N and step count "
+                         "(default: the checkpoint's)")
     ap.add_argument("--threads", default="1",
                     help="comma list of torch thread counts, each timed with every N and step count (default 1)")
     ap.add_argument("--calls", type=int, default=200, help="planning calls per N (default 200)")
@@ -101,6 +113,15 @@ def main(argv: list[str] | None = None) -> int:
         if parsed is None:
             what = "N or N/K with 1 <= K <= N" if flag == "--candidates" else "integers >= 1"
             print(f"candidates_latency: error: {flag} {value!r}: expected a comma list of {what}", file=sys.stderr)
+            return 2
+    from policy.diffusion.config import SAMPLERS
+
+    samplers: list[str | None] = [None]
+    if args.samplers is not None:
+        samplers = [x.strip() for x in args.samplers.split(",") if x.strip()]
+        if not samplers or any(x not in SAMPLERS for x in samplers):
+            print(f"candidates_latency: error: --samplers {args.samplers!r}: expected a comma list of "
+                  f"{', '.join(SAMPLERS)}", file=sys.stderr)
             return 2
     if args.cut_after is not None and args.cut_after < 1:
         print(f"candidates_latency: error: --cut-after {args.cut_after}: expected an integer >= 1", file=sys.stderr)
@@ -117,10 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     from policy.diffusion.runtime import load_policy_from_checkpoint
     from s2r.core.errors import S2RError
 
-    policies, combos = [], [(n, k, t) for t in threads for k in steps for n in ns]
-    for (n, kept), k, _ in combos:
+    policies, combos = [], [(n, k, t, smp) for t in threads for smp in samplers for k in steps for n in ns]
+    for (n, kept), k, _, smp in combos:
         sampling = {"candidates": n, "kept": kept, **({} if args.temperature is None else {"temperature": args.temperature}),
-                    **({} if k is None else {"num_steps": k}),
+                    **({} if k is None else {"num_steps": k}), **({} if smp is None else {"sampler": smp}),
                     **({} if args.cut_after is None else {"cut_after": args.cut_after})}
         try:
             policies.append(load_policy_from_checkpoint(args.checkpoint, diffusion=sampling))
@@ -128,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"candidates_latency: error: {args.checkpoint}: {exc}", file=sys.stderr)
             return 2
     windows = planning_windows(args.demos, policies[0].cfg.T_s, args.calls)
-    for (_, _, t), pol in zip(combos, policies):  # warm-up
+    for (_, _, t, _), pol in zip(combos, policies):  # warm-up
         torch.set_num_threads(t)
         for w in windows[:5]:
             pol.plan(w)
@@ -141,21 +162,23 @@ def main(argv: list[str] | None = None) -> int:
             ms[k].append((time.perf_counter() - t0) * 1000.0)
     rows = [{"candidates": n, "kept": pol.cfg.diffusion.kept_candidates,
              "cut_after": pol.cfg.diffusion.cut_after_steps if pol.cfg.diffusion.kept_candidates < n else None,
-             "inference_steps": pol.cfg.diffusion.num_inference_steps, "threads": t, "calls": len(m),
+             "inference_steps": pol.cfg.diffusion.num_inference_steps, "sampler": pol.cfg.diffusion.sampler,
+             "threads": t, "calls": len(m),
              "ms_median": float(np.median(m)), "ms_p95": float(np.percentile(m, 95)),
-             "x_baseline": float(np.median(m) / np.median(ms[0]))} for ((n, _), _, t), pol, m in zip(combos, policies, ms)]
+             "x_baseline": float(np.median(m) / np.median(ms[0]))} for ((n, _), _, t, _), pol, m in zip(combos, policies, ms)]
     out = {"checkpoint": str(args.checkpoint), "machine": platform.processor() or platform.machine(),
            "budget_ms": BUDGET_MS, "rows": rows}
     if args.json:
         print(json.dumps(out, indent=1))
     else:
         print(f"{args.checkpoint}: ms per planning call (budget {BUDGET_MS:g} ms)")
-        print("| candidates | denoised to the end | DDIM steps | torch threads | median | p95 | median / first row |")
-        print("|---|---|---|---|---|---|---|")
+        print("| candidates | denoised to the end | sampler | steps | torch threads | median | p95 | median / first row |")
+        print("|---|---|---|---|---|---|---|---|")
         for i, r in enumerate(rows):
             tag = " (baseline)" if i == 0 else ""
             cut = "all" if r["cut_after"] is None else f"{r['kept']} after {r['cut_after']} steps"
-            print(f"| {r['candidates']}{tag} | {cut} | {r['inference_steps']} | {r['threads']} | {r['ms_median']:.1f} | "
+            print(f"| {r['candidates']}{tag} | {cut} | {r['sampler']} | {r['inference_steps']} | {r['threads']} | "
+                  f"{r['ms_median']:.1f} | "
                   f"{r['ms_p95']:.1f} | {r['x_baseline']:.2f} |")
     return 0
 

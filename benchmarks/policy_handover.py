@@ -236,6 +236,8 @@ def parse_fractions(text: str) -> list[float]:
 def main(argv: list[str] | None = None) -> int:
     from s2r import argtypes as at
 
+    from policy.diffusion.config import SAMPLERS
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", action="append", default=[], help="policy checkpoint (.pt); repeatable")
     ap.add_argument("--expert-noise", type=at.float_list(None, "offsets (sim units)"), default=[],
@@ -249,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="takeover points, fractions of each demonstration (default 0,0.5,0.75,0.9)")
     ap.add_argument("--max-steps", type=int, default=500, help="steps in all, demonstration's plus policy's (500)")
     ap.add_argument("--workers", type=int, default=2, help="processes (default 2)")
-    ap.add_argument("--sampler", choices=["ddim", "ddpm"], default=None, help="sampling override")
+    ap.add_argument("--sampler", choices=list(SAMPLERS), default=None, help="sampling override")
     ap.add_argument("--inference-steps", type=int, default=None, help="denoising steps override")
     ap.add_argument("--eta", type=float, default=None, help="DDIM eta override, in [0, 1]")
     ap.add_argument("--temperature", type=float, default=None, help="initial-noise temperature override, >= 0")

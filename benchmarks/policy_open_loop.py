@@ -124,13 +124,15 @@ def main(argv: list[str] | None = None) -> int:
     from s2r.commands._util import print_json
     from s2r.core.errors import S2RError
 
+    from policy.diffusion.config import SAMPLERS
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("checkpoints", nargs="+", help="policy checkpoints (.pt)")
     ap.add_argument("--demos", default=str(ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5"),
                     help="demonstrations HDF5 (default: the 12 held-out expert demonstrations)")
     ap.add_argument("--episodes", type=int, default=None, help="first N demonstrations (default all)")
     ap.add_argument("--every", type=int, default=4, help="plan every N demonstration steps (default 4 = T_a)")
-    ap.add_argument("--sampler", choices=["ddim", "ddpm"], default=None)
+    ap.add_argument("--sampler", choices=list(SAMPLERS), default=None)
     ap.add_argument("--num-steps", type=int, default=None)
     ap.add_argument("--temperature", type=float, default=None)
     ap.add_argument("--readout", choices=["inverse", "pusher", "action"], default=None)

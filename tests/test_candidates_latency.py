@@ -18,7 +18,7 @@ def test_it_times_the_baseline_and_the_candidates_on_the_same_windows(capsys):
     assert [r["candidates"] for r in out["rows"]] == [1, 3]
     assert all(r["calls"] == 3 and 0 < r["ms_median"] <= r["ms_p95"] for r in out["rows"])
     assert out["budget_ms"] == 50.0
-    assert all(r["inference_steps"] == 8 for r in out["rows"])  # the checkpoint's own
+    assert all((r["sampler"], r["inference_steps"]) == ("dpmpp2m", 6) for r in out["rows"])  # the checkpoint's own
     windows = cl.planning_windows(ROOT / "fixtures/demos/pushl_expert_heldout_12.hdf5", 2, 5)
     assert len(windows) == 5 and all(w.shape == (2, 30) for w in windows)
 
@@ -36,6 +36,13 @@ def test_it_times_every_row_at_every_listed_thread_count(capsys):
     assert [(r["candidates"], r["threads"]) for r in rows] == [(1, 1), (2, 1), (1, 2), (2, 2)]
 
 
+def test_it_times_every_row_with_every_listed_sampler(capsys):
+    assert cl.main(["--candidates", "2", "--samplers", "ddim,dpmpp2m", "--inference-steps", "6", "--calls", "2",
+                    "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    assert [(r["sampler"], r["inference_steps"]) for r in rows] == [("ddim", 6), ("dpmpp2m", 6)]
+
+
 def test_an_n_over_k_row_cuts_the_candidates(capsys):
     assert cl.main(["--candidates", "1,4,4/2", "--cut-after", "3", "--calls", "2", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)["rows"]
@@ -48,7 +55,7 @@ def test_bad_arguments_and_an_action_policy_are_one_line_errors(capsys):
     for argv in (["--candidates", "0"], ["--candidates", "x"], ["--calls", "0"], ["--candidates", "4/8"],
                  ["--cut-after", "0"],
                  ["--inference-steps", "0"], ["--inference-steps", "4,x"],
-                 ["--threads", "0"], ["--threads", "two"],
+                 ["--threads", "0"], ["--threads", "two"], ["--samplers", "heun"], ["--samplers", ","],
                  ["--checkpoint", "nope.pt"]):
         assert cl.main(argv) == 2
         err = capsys.readouterr().err

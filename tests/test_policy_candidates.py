@@ -124,6 +124,9 @@ def test_a_cut_denoises_only_the_kept_candidates_and_runs_the_best_of_them(frame
     acts_cut = cut.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=steps, net=net)
     assert net.batches == [2 * n, 2 * n, 2 * kept, 2 * kept]  # all 12 for 2 steps, then the 2 x 2 kept
     assert acts_cut.shape == (2, 4, 2)
+    # the multistep solver narrows its remembered x0 with the cut (else its shapes would clash)
+    acts_dpm = cut.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=steps, sampler="dpmpp2m")
+    assert acts_dpm.shape == (2, 4, 2) and torch.isfinite(acts_dpm).all() and not torch.equal(acts_dpm, acts_cut)
     # kept = n, or a cut at the last step, is no cut: the same actions as without one
     acts_full = full.plan_actions(obs, *norms, torch.Generator().manual_seed(3), num_steps=steps)
     for k, after in ((n, 2), (kept, steps), (n + 3, 1)):
@@ -202,9 +205,10 @@ def test_the_committed_block_frame_checkpoint_plans_with_candidates():
     assert np.linalg.norm(acts - o[28:30], axis=1).max() < 100.0
 
 
-def _shipped_sampling_checkpoint(name: str, temperature: float = 1.0) -> dict:
+def _shipped_sampling_checkpoint(name: str, temperature: float = 1.0, sampler: str = "ddim", steps: int = 8) -> dict:
     """fixtures/policy/NAME: a goal-conditioned block-frame ``ours`` that samples as shipped
-    (best of 8 DDIM x8 plans at ``temperature``) with no flags -> its loaded checkpoint dict."""
+    (best of 8 plans of ``sampler`` x ``steps`` at ``temperature``) with no flags -> its
+    loaded checkpoint dict."""
     from pathlib import Path
 
     from policy.diffusion.checkpoint import load_checkpoint
@@ -214,7 +218,8 @@ def _shipped_sampling_checkpoint(name: str, temperature: float = 1.0) -> dict:
     pol = load_policy_from_checkpoint(path)
     assert pol.cfg.frame == "block" and pol.cfg.goal_condition and pol.cfg.cond_dim == 2 * 30 + 5 + 28
     d = pol.cfg.diffusion
-    assert (d.num_candidates, d.init_noise_temperature, d.num_inference_steps) == (8, temperature, 8)
+    assert (d.num_candidates, d.init_noise_temperature, d.sampler, d.num_inference_steps) == (8, temperature, sampler,
+                                                                                              steps)
     return load_checkpoint(path)
 
 
@@ -241,16 +246,19 @@ def _assert_chosen_by_rollouts(ck: dict, screen_seeds: tuple[int, int], screen: 
     assert roles["incumbent"]["path"] == incumbent
 
 
-@pytest.mark.parametrize("name, temperature, train_seed, screen_seeds, screen, confirm_seeds, confirm, incumbent", [
+@pytest.mark.parametrize("name, sampling, train_seed, screen_seeds, screen, confirm_seeds, confirm, incumbent", [
     # session 32, the shipped ours.pt: training seed 3, screened 79 against session 31's
     # ours.pt (now ours_w128_s2.pt) 74 on 6750-6849, then 76 against 74 on 6850-6949, both at
-    # temperature 1; exported at 0.75 since session 33 (test below)
-    ("ours.pt", 0.75, 3, (6750, 6849), [74, 79], (6850, 6949), (76, 74), "fixtures/policy/ours_w128_s2.pt"),
+    # temperature 1 with DDIM x8; exported at 0.75 since session 33, with DPM-Solver++(2M) x6
+    # since session 34 (tests below)
+    ("ours.pt", (0.75, "dpmpp2m", 6), 3, (6750, 6849), [74, 79], (6850, 6949), (76, 74),
+     "fixtures/policy/ours_w128_s2.pt"),
     # session 31 (shipped as ours.pt then): training seed 2, 80 against session 30's ours.pt
     # (now ours_r4.pt) 66 on 6300-6399, then 78 against 66 on 6400-6499
-    ("ours_w128_s2.pt", 1.0, 2, (6300, 6399), [66, 80], (6400, 6499), (78, 66), "fixtures/policy/ours_r4.pt"),
+    ("ours_w128_s2.pt", (1.0, "ddim", 8), 2, (6300, 6399), [66, 80], (6400, 6499), (78, 66),
+     "fixtures/policy/ours_r4.pt"),
 ])
-def test_the_wide_checkpoints_sample_as_they_were_chosen(name, temperature, train_seed, screen_seeds, screen,
+def test_the_wide_checkpoints_sample_as_they_were_chosen(name, sampling, train_seed, screen_seeds, screen,
                                                          confirm_seeds, confirm, incumbent):
     """The two wide checkpoints (sessions 31-32) are the shipped configuration with a twice wider
     U-Net (channels 128, 256), run to the end of its 30000-step schedule on the 200 expert
@@ -258,8 +266,10 @@ def test_the_wide_checkpoints_sample_as_they_were_chosen(name, temperature, trai
     self-imitation (690 of its own, 890 in all), exported with the shipped sampling and the rows
     each was chosen on: a screen against the then shipped ours.pt on validation seeds, then the
     same pair on fresh seeds. Never the test seeds."""
-    ck = _shipped_sampling_checkpoint(name, temperature)
-    assert ck["exported_sampling"] == {"candidates": 8, "temperature": temperature}
+    temperature, sampler, steps = sampling
+    ck = _shipped_sampling_checkpoint(name, temperature, sampler, steps)
+    assert ck["exported_sampling"] == {"candidates": 8, "temperature": temperature,
+                                       **({} if sampler == "ddim" else {"sampler": sampler, "num_steps": steps})}
     assert (ck["step"], ck["train_config"]["seed"], ck["train_config"]["steps"]) == (30000, train_seed, 30000)
     assert (ck["dataset"]["episodes"], ck["dataset"]["samples"]) == (890, 239578)
     assert ck["exported_from"] == f"runs/r5_w128_s{train_seed}/ema_0030000.pt"
@@ -272,7 +282,7 @@ def test_the_shipped_checkpoint_samples_at_the_temperature_chosen_by_rollouts():
     initial-noise temperature 0.75, chosen on validation seeds only: 151 against 1.0's 143 on
     6950-7149, again 155 against 141 on fresh seeds 7150-7349; then 0.5 tied 0.75 (162 and
     162 on 7350-7549), and a tie keeps the incumbent. Never the test seeds."""
-    ck = _shipped_sampling_checkpoint("ours.pt", 0.75)
+    ck = _shipped_sampling_checkpoint("ours.pt", 0.75, "dpmpp2m", 6)
     assert ck["exported_from"] == "runs/r5_w128_s3/ema_0030000.pt"
     sel = ck["sampling_selection"]
     assert sel["sampling"] == {"candidates": 8, "temperature": 0.75} and sel["max_steps"] == 500
@@ -285,6 +295,35 @@ def test_the_shipped_checkpoint_samples_at_the_temperature_chosen_by_rollouts():
     for stage in ("screen", "confirm", "screen 2"):  # the exported temperature won or tied every stage it was in
         rows = {r["sampling"]["temperature"]: r["successes"] for r in sel["rows"] if r["stage"] == stage}
         assert rows[0.75] == max(rows.values())
+
+
+def test_the_shipped_checkpoint_solves_its_plans_with_the_sampler_chosen_by_rollouts():
+    """Session 34: the shipped ours.pt (the same weights and temperature) solves the
+    probability-flow ODE of its 8 plans with DPM-Solver++(2M) in 6 U-Net passes instead of
+    DDIM's 8 (39.4 against 52.3 ms a planning call on one thread, `benchmarks/candidates_latency.py
+    --candidates 1,8 --samplers ddim,dpmpp2m --inference-steps 8,6,5`), chosen on validation
+    seeds only: 79 against DDIM x8's 75 on 7750-7849 (DDIM x6 76, DPM-Solver++ x5 78), then
+    130 against 117 of 150 on fresh seeds 7850-7999. Never the test seeds."""
+    ck = _shipped_sampling_checkpoint("ours.pt", 0.75, "dpmpp2m", 6)
+    sel = ck["sampler_selection"]
+    assert sel["sampling"] == {"sampler": "dpmpp2m", "inference_steps": 6, "candidates": 8, "temperature": 0.75}
+    assert sel["seeds"] == list(range(7750, 8000)) and not set(sel["seeds"]) & set(range(100000, 100050))
+    got = {(r["stage"], r["role"], r["sampling"]["sampler"], r["sampling"]["inference_steps"]):
+           (r["seeds"], r["episodes"], r["successes"]) for r in sel["rows"]}
+    assert got == {("screen", "challenger", "dpmpp2m", 6): ("7750-7849", 100, 79),
+                   ("screen", "incumbent", "ddim", 8): ("7750-7849", 100, 75),
+                   ("screen", "screened", "ddim", 6): ("7750-7849", 100, 76),
+                   ("screen", "screened", "dpmpp2m", 5): ("7750-7849", 100, 78),
+                   ("confirm", "challenger", "dpmpp2m", 6): ("7850-7999", 150, 130),
+                   ("confirm", "incumbent", "ddim", 8): ("7850-7999", 150, 117)}
+    assert all(r["successes"] == sum(h["successes"] for h in r["halves"]) for r in sel["rows"])
+    for stage in ("screen", "confirm"):  # the exported sampler won both stages it was in
+        rows = {(r["sampling"]["sampler"], r["sampling"]["inference_steps"]): r["successes"]
+                for r in sel["rows"] if r["stage"] == stage}
+        assert rows["dpmpp2m", 6] == max(rows.values())
+    # the earlier choices stay on record: the training seed and the temperature
+    assert ck["selection"]["sampling"] == {"candidates": 8, "temperature": 1.0}
+    assert ck["sampling_selection"]["sampling"] == {"candidates": 8, "temperature": 0.75}
 
 
 def test_the_session_30_checkpoint_samples_as_it_was_chosen():

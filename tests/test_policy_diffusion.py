@@ -57,7 +57,7 @@ def test_inpainting_keeps_observed_states_exactly(norms):
     torch.manual_seed(0)
     model = DiffusionPolicyModel(tiny_cfg("ours")).eval()
     obs = torch.rand(2, 2, 30) * 2 - 1
-    for sampler in ("ddim", "ddpm"):
+    for sampler in ("ddim", "ddpm", "dpmpp2m"):
         out = model.plan(obs, torch.Generator().manual_seed(1), sampler=sampler, num_steps=5)
         assert torch.equal(out["states"][:, :2], obs)
         assert not torch.equal(out["states"][:, 2:4], out["states"][:, :2])
@@ -77,7 +77,7 @@ def test_normalizer_round_trip_numpy_and_torch():
     assert np.array_equal(n2.offset, n.offset) and np.array_equal(n2.scale, n.scale)
 
 
-@pytest.mark.parametrize("sampler,steps", [("ddim", 2), ("ddim", 8), ("ddpm", 4)])
+@pytest.mark.parametrize("sampler,steps", [("ddim", 2), ("ddim", 8), ("ddpm", 4), ("dpmpp2m", 6)])
 def test_few_step_sampling_is_finite_and_bounded(sampler, steps):
     torch.manual_seed(0)
     model = DiffusionPolicyModel(tiny_cfg("dp")).eval()
@@ -85,7 +85,51 @@ def test_few_step_sampling_is_finite_and_bounded(sampler, steps):
                      temperature=0.3)
     seq = out["action_seq"]
     assert seq.shape == (3, 16, 2) and torch.isfinite(seq).all()
-    assert seq.abs().max() <= 1.0 + 1e-5  # clipped x0, DDIM / DDPM with eta 0 stay in range
+    assert seq.abs().max() <= 1.0 + 1e-5  # clipped x0: every sampler's last step lands on it
+
+
+def _gaussian_data_diffusion(mu: float, s: float):
+    """A 100-step cosine diffusion whose data are N(mu, s^2) per entry, with the exact x_0
+    predictor E[x_0 | x_t] as its "network", and the exact probability-flow ODE map from
+    x at the top training step to x_0: with xbar = x / sqrt(ab), sbar^2 = (1 - ab) / ab,
+    (xbar - mu) / sqrt(s^2 + sbar^2) is constant along the ODE."""
+    diff = GaussianDiffusion(DiffusionConfig(prediction_type="sample", learn_sigma=False, clip_sample=False))
+    ac = torch.as_tensor(diff.schedule.alphas_cumprod_np)
+
+    def net(x, t):
+        ab = ac[t].reshape(-1, 1, 1).to(x.dtype)
+        return mu + s**2 * ab.sqrt() / (ab * s**2 + 1 - ab) * (x - ab.sqrt() * mu)
+
+    def exact(xT):
+        ab = float(ac[-1])
+        return mu + s * (xT / ab**0.5 - mu) / (s**2 + (1 - ab) / ab) ** 0.5
+
+    return diff, net, exact
+
+
+def test_dpm_solver_reaches_the_exact_ode_solution_in_fewer_steps_than_ddim():
+    diff, net, exact = _gaussian_data_diffusion(0.3, 0.2)
+    shape = (64, 4, 3)
+    xT = torch.randn(shape, generator=torch.Generator().manual_seed(0))
+    ref = exact(xT)
+    err = {}
+    for sampler in ("ddim", "dpmpp2m"):
+        for n in (4, 6, 8):
+            x0 = diff.sample(net, shape, torch.Generator().manual_seed(0), sampler=sampler, num_steps=n, temperature=1.0)
+            err[sampler, n] = float((x0 - ref).abs().mean())
+    for n in (4, 6, 8):
+        assert err["dpmpp2m", n] < 0.6 * err["ddim", n], err
+    assert err["ddim", 8] < err["ddim", 4]  # the reference is the limit both converge to
+    assert err["dpmpp2m", 6] < 0.01 < err["ddim", 8]
+    # two steps (one from noise, one onto t = 0) are first order: DDIM's step in another form
+    two = [diff.sample(net, shape, torch.Generator().manual_seed(0), sampler=s, num_steps=2) for s in ("ddim", "dpmpp2m")]
+    assert torch.allclose(two[0], two[1], atol=1e-5)
+
+
+def test_an_unknown_sampler_is_refused_by_name():
+    diff, net, _ = _gaussian_data_diffusion(0.0, 1.0)
+    with pytest.raises(ConfigError, match="'heun'.*ddim, ddpm, dpmpp2m"):
+        diff.sample(net, (1, 2, 3), sampler="heun")
 
 
 def test_respaced_schedule_keeps_endpoints():

@@ -116,6 +116,7 @@ def test_the_sampling_flags_reach_the_policy_checkpoint_only():
     assert (d.num_candidates, d.init_noise_temperature) == (3, 0.7)
     d = load_policy(str(ROOT / "fixtures/policy/ours.pt")).cfg.diffusion
     assert (d.num_candidates, d.init_noise_temperature) == (8, 0.75)  # the shipped config's (session 33)
+    assert (d.sampler, d.num_inference_steps) == ("dpmpp2m", 6)  # (session 34)
 
 
 def test_the_benchmark_reports_the_sampling_it_gave_the_policy(capsys):

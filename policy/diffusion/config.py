@@ -77,7 +77,10 @@ class DiffusionConfig:
             ``"uniform"``, or ``"inference-steps"`` (uniform over the training timesteps
             that ``num_inference_steps`` respaced steps visit, weight 1; see
             :mod:`policy.diffusion.timestep_sampler`).
-        sampler: ``"ddim"`` or ``"ddpm"`` at inference.
+        sampler: ``"ddim"``, ``"ddpm"`` or ``"dpmpp2m"`` (DPM-Solver++(2M): DDIM's ODE at
+            second order, deterministic) at inference. The shipped ``ours.pt`` samples
+            with ``"dpmpp2m"`` in 6 steps since session 34 (validation seeds 7750-7999: 209 of
+            250 against DDIM x8's 192, at 6 U-Net passes a planning call instead of 8).
         num_inference_steps: denoising steps at inference (respaced schedule).
         init_noise_temperature: x_T = temperature * N(0, I).
         clip_sample: clip the predicted x_0 to [-1, 1] at every step.
@@ -200,7 +203,7 @@ TIMESTEP_SAMPLERS: tuple[str, ...] = ("loss-aware", "uniform", "inference-steps"
 #: what the U-Net's mean output regresses (``DiffusionConfig.prediction_type``)
 PREDICTION_TYPES: tuple[str, ...] = ("epsilon", "sample", "v")
 #: inference samplers of :meth:`policy.diffusion.gaussian_diffusion.GaussianDiffusion.sample`
-SAMPLERS: tuple[str, ...] = ("ddim", "ddpm")
+SAMPLERS: tuple[str, ...] = ("ddim", "ddpm", "dpmpp2m")
 #: decoder likelihoods of the t = 0 variational term
 T0_TERMS: tuple[str, ...] = ("gaussian", "discretized")
 #: which demonstration windows are trained on (``TrainConfig.windows``): every start, or
@@ -223,7 +226,7 @@ def with_sampling(
     without retraining.
 
     Args:
-        sampler: ``"ddim"`` or ``"ddpm"``.
+        sampler: ``"ddim"``, ``"ddpm"`` or ``"dpmpp2m"``.
         num_steps: denoising steps (>= 1; a respaced schedule when below the training T).
         temperature: x_T = temperature * N(0, I) (finite, >= 0).
         eta: DDIM stochasticity in [0, 1]; only with the ddim sampler (DDPM draws from its

@@ -1,5 +1,5 @@
-"""DDPM with epsilon prediction, learned-range variance and the hybrid loss; DDPM / DDIM
-sampling with inpainting of known entries.
+"""DDPM with epsilon prediction, learned-range variance and the hybrid loss; DDPM / DDIM /
+DPM-Solver++(2M) sampling with inpainting of known entries.
 
 Training (improved DDPM, Nichol & Dhariwal 2021): the network outputs eps and, with
 ``learn_sigma``, an interpolation value v in [-1, 1] per entry; the variance is
@@ -22,7 +22,7 @@ from typing import Callable
 
 import torch
 
-from policy.diffusion.config import DiffusionConfig
+from policy.diffusion.config import SAMPLERS, DiffusionConfig
 from policy.diffusion.schedule import NoiseSchedule, extract
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -238,7 +238,16 @@ class GaussianDiffusion:
         cut_after: int = 0,
         cut: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> torch.Tensor:
-        """Draw x_0 (shape) with DDPM or DDIM on a respaced schedule.
+        """Draw x_0 (shape) with DDPM, DDIM or DPM-Solver++(2M) on a respaced schedule.
+
+        ``"dpmpp2m"`` is the deterministic multistep DPM-Solver++ of Lu et al. 2022
+        ("DPM-Solver++: Fast Solver for Guided Sampling of Diffusion Probabilistic
+        Models", Algorithm 2): the same probability-flow ODE as DDIM with eta = 0, solved in
+        log-SNR with a second-order correction from the previous step's predicted x_0, so on a
+        smooth ODE fewer network passes reach the accuracy of more DDIM steps (on the shipped
+        policy's plans they do not: ``benchmarks/sampler_agreement.py``). Its first step and its
+        last (onto t = 0, where the step in log-SNR is infinite) are first order, that is
+        DDIM's; with one or two steps it is DDIM.
 
         ``known_values`` / ``known_mask`` (broadcastable to ``shape``): entries kept fixed
         (inpainted after every step, so they come back exactly). Defaults come from the config.
@@ -250,10 +259,10 @@ class GaussianDiffusion:
         """
         cfg = self.cfg
         sampler = sampler or cfg.sampler
-        if sampler not in ("ddpm", "ddim"):
+        if sampler not in SAMPLERS:
             from s2r.core.errors import ConfigError
 
-            raise ConfigError(f"sampler {sampler!r}: expected 'ddpm' or 'ddim'")
+            raise ConfigError(f"sampler {sampler!r}: expected one of {', '.join(SAMPLERS)}")
         sched = self.schedule.respaced(num_steps or cfg.num_inference_steps)
         temp = cfg.init_noise_temperature if temperature is None else temperature
         x = temp * torch.randn(shape, generator=generator)
@@ -265,6 +274,7 @@ class GaussianDiffusion:
 
         x = inpaint(x)
         B, nd = shape[0], len(shape)
+        x0_prev: torch.Tensor | None = None  # dpmpp2m: the previous step's predicted x_0
         for k in reversed(range(sched.num_steps)):
             kt = torch.full((B,), k, dtype=torch.long)
             out = model_fn(x, sched.model_timesteps[kt])
@@ -273,6 +283,8 @@ class GaussianDiffusion:
             if cut is not None and k > 0 and sched.num_steps - k == cut_after:
                 rows = cut(x0)
                 x, x0, mean, logvar, kt = x[rows], x0[rows], mean[rows], logvar[rows], kt[rows]
+                if x0_prev is not None:
+                    x0_prev = x0_prev[rows]
                 if known_values is not None and known_values.shape[0] == B:
                     known_values = known_values[rows]
                 B = len(rows)
@@ -282,6 +294,9 @@ class GaussianDiffusion:
                     x = mean + torch.exp(0.5 * logvar) * torch.randn(shape, generator=generator)
                 else:
                     x = mean
+            elif sampler == "dpmpp2m":
+                x = self._dpmpp2m_step(sched, x, x0, x0_prev, k)
+                x0_prev = x0
             else:
                 ab = extract(sched.alphas_cumprod, kt, nd)
                 ab_prev = extract(sched.alphas_cumprod_prev, kt, nd)
@@ -292,3 +307,30 @@ class GaussianDiffusion:
                     x = x + sigma * torch.randn(shape, generator=generator)
             x = inpaint(x)
         return x
+
+    @staticmethod
+    def _dpmpp2m_step(
+        sched: NoiseSchedule, x: torch.Tensor, x0: torch.Tensor, x0_prev: torch.Tensor | None, k: int
+    ) -> torch.Tensor:
+        """One DPM-Solver++(2M) step of ``sched`` from step k to k - 1 (k = 0: onto the data).
+
+        With alpha = sqrt(ab), sigma = sqrt(1 - ab), lambda = log(alpha / sigma) and
+        h = lambda_{k-1} - lambda_k: x_{k-1} = (sigma_{k-1} / sigma_k) x_k
+        - alpha_{k-1} (e^{-h} - 1) D, where D = x0 on the first step, and otherwise
+        D = (1 + 1 / (2 r)) x0 - 1 / (2 r) x0_prev with r = h_prev / h. The step onto
+        t = 0 (ab_prev = 1, sigma = 0) returns x0 itself, as DDIM's does.
+        """
+        ac = sched.alphas_cumprod_np
+        if k == 0:
+            return x0
+
+        def lam(i: int) -> float:
+            return 0.5 * math.log(ac[i] / (1.0 - ac[i]))
+
+        a_next, s_next, s_cur = math.sqrt(ac[k - 1]), math.sqrt(1.0 - ac[k - 1]), math.sqrt(1.0 - ac[k])
+        h = lam(k - 1) - lam(k)
+        d = x0
+        if x0_prev is not None and k + 1 < sched.num_steps:
+            r = (lam(k) - lam(k + 1)) / h
+            d = (1.0 + 0.5 / r) * x0 - (0.5 / r) * x0_prev
+        return (s_next / s_cur) * x - a_next * math.expm1(-h) * d

@@ -194,7 +194,8 @@ def _betas(text: str) -> tuple[float, float]:
 def _add_sampling_args(p: argparse.ArgumentParser, scope: str) -> None:
     """The inference-sampling flags shared by train, eval, select and export (``scope`` ends each help)."""
     p.add_argument("--sampler", choices=list(SAMPLERS), default=None,
-                   help=f"ddim (deterministic with --eta 0) or ddpm (stochastic, learned-range variance); {scope}")
+                   help="ddim (deterministic with --eta 0), ddpm (stochastic, learned-range variance) or dpmpp2m "
+                        f"(DPM-Solver++(2M), deterministic, second order: fewer steps for DDIM's plans); {scope}")
     p.add_argument("--inference-steps", "--denoise-steps", dest="inference_steps", type=at.positive_int(), default=None,
                    help=f"denoising steps (respaced below the training T = 100); {scope}")
     p.add_argument("--eta", type=at.float_in(0.0, 1.0), default=None,
