@@ -318,6 +318,8 @@ CASES = [
                             "--init", "{ckpt}"], "trained variant 'dp', --variant says 'ours'"),
     ("eval-eta-range", ["policy", "eval", "--eta", "1.5"], "--eta"),
     ("eval-eta-ddpm", ["policy", "eval", "--sampler", "ddpm", "--eta", "0.5"], "applies to the ddim sampler only"),
+    ("eval-eta-dpmpp2m", ["policy", "eval", "--sampler", "dpmpp2m", "--eta", "0.5"], "applies to the ddim sampler only"),
+    ("eval-sampler-unknown", ["policy", "eval", "--sampler", "heun"], "--sampler"),
     ("eval-inference-steps-0", ["policy", "eval", "--inference-steps", "0"], "--inference-steps"),
     ("eval-candidates-0", ["policy", "eval", "--candidates", "0"], "--candidates must be in [1, 256], got 0"),
     ("eval-candidates-nan", ["policy", "eval", "--candidates", "nan"], "--candidates must be a number of plans"),
