@@ -10,7 +10,8 @@ The 12 configurations are hand-picked hard starts, judged once each by
 the evaluation set. This runs ``--copies`` jittered copies of each
 (:func:`policy.pushl.jitter.jittered_starts`: blocks moved up to 15 units and 0.2 rad, the
 pusher up to 20 units) in the pure simulation (:func:`policy.pushl.evaluate.evaluate_policy`,
-no rendering), one process per policy (``--workers`` at a time), and prints per configuration
+no rendering), one process per policy (``--workers`` at a time; each reports every 10 episodes
+on stderr), and prints per configuration
 the successes of each policy, then each policy's total, mean score and the exact McNemar test
 against the first (:func:`policy.pushl.paired.paired_successes`). Screen on these, judge the
 12 after.
@@ -36,7 +37,16 @@ def _evaluate(spec: str, starts: list[list[float]], max_steps: int) -> dict[str,
     from policy.pushl.policy import load_policy
 
     t0 = time.perf_counter()
-    res = evaluate_policy(load_policy(spec), init_states=starts, max_steps=max_steps)
+    done = {"episodes": 0, "solved": 0}
+
+    def progress(summary: dict[str, Any]) -> None:  # one line every 10 episodes (processes share stderr)
+        done["episodes"] += 1
+        done["solved"] += bool(summary["success"])
+        if done["episodes"] % 10 == 0 or done["episodes"] == len(starts):
+            print(f"hard_starts: {Path(spec).name}: {done['episodes']}/{len(starts)} episodes, {done['solved']} solved, "
+                  f"{(time.perf_counter() - t0) / 60.0:.1f} min", file=sys.stderr, flush=True)
+
+    res = evaluate_policy(load_policy(spec), init_states=starts, max_steps=max_steps, on_episode=progress)
     return res | {"policy": spec, "minutes": (time.perf_counter() - t0) / 60.0}
 
 
