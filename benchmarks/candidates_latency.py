@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cut-after", type=int, default=None,
                     help="denoising steps before an N/K row's cut (default: the checkpoint's)")
     ap.add_argument("--inference-steps", default=None,
-                    help="comma list of DDIM step counts, each timed with every N (default: the checkpoint's)")
+                    help="comma list of denoising step counts, each timed with every N (default: the checkpoint's)")
     ap.add_argument("--samplers", default=None,
                     help="comma list of samplers (ddim, ddpm, dpmpp2m), each timed with every N and step count "
                          "(default: the checkpoint's)")

@@ -70,7 +70,9 @@ def test_the_benchmark_pairs_every_policy_with_the_first(capsys, tmp_path):
 
 
 def test_bad_benchmark_arguments_are_one_line_errors(capsys, tmp_path):
-    for argv in (["--copies", "0"], ["--workers", "0"], ["--max-steps", "0"], ["--policy", "nope.pt"],
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"name": "x", "state": [1, 2, "three"]}]')
+    for argv in (["--configs", str(bad)], ["--copies", "0"], ["--workers", "0"], ["--max-steps", "0"], ["--policy", "nope.pt"],
                  ["--save-starts", str(tmp_path / "no" / "x.json")], ["--configs", str(tmp_path / "none.json")]):
         assert hs.main(argv) == 2
         err = capsys.readouterr().err
