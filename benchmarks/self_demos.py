@@ -37,13 +37,12 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from policy.pushl.task import STARTS  # noqa: E402  (where each seed's episode starts)
+
 #: seeds the levers are judged on (``benchmarks/policy_levers.md``): never training data here
 VALIDATION_SEEDS = range(5000, 6000)
 
 _POLICY: dict[tuple, Any] = {}  # this process's policy per (checkpoint, sampling)
-
-#: where each seed's episode starts: the SPEC reset, or the same with each block at its own angle
-STARTS = ("seed", "independent-angles")
 
 
 def _episode(args: tuple[str, dict[str, Any], int, int, str]) -> tuple[int, Any]:
@@ -60,13 +59,9 @@ def _episode(args: tuple[str, dict[str, Any], int, int, str]) -> tuple[int, Any]
         torch.set_num_threads(1)
         _POLICY[key] = load_policy_from_checkpoint(checkpoint, diffusion=sampling)
     pol = _POLICY[key]
-    if starts == "independent-angles":
-        from policy.pushl.task import independent_angles_state
+    from policy.pushl.task import episode_start
 
-        start = {"init_state": independent_angles_state(seed)}
-    else:
-        start = {"seed": seed}
-    return seed, (run_episode(pol, max_steps=max_steps, **start), pol.cfg.T_a)
+    return seed, (run_episode(pol, max_steps=max_steps, **episode_start(seed, starts)), pol.cfg.T_a)
 
 
 def collect_successes(checkpoint: str, seeds: list[int], max_steps: int = 500, workers: int = 1,

@@ -159,7 +159,7 @@ def test_training_on_both_sources_and_fine_tuning(setup, tmp_path):
     assert ck["normalizers"] == init["normalizers"]  # fine-tuning keeps the normalisers
     assert ck["init_from"]["path"] == str(setup["ckpt"]) and ck["init_from"]["step"] == 3 and ck["step"] == 6
     # plain resume needs the same extra files; grown data needs --init into a new folder
-    with pytest.raises(ConfigError, match="trained with 1 --extra-data file"):
+    with pytest.raises(ConfigError, match=r"trained with 1 extra file\(s\) \(--extra-data, then --extra-demos\), given 0"):
         train(setup["demos"], "ours", tmp_path / "ft", steps=8, resume=True, **kw)
     tr2 = train(setup["demos"], "ours", tmp_path / "ft", steps=8, resume=True, extra_data=[setup["collected"]], **kw)
     assert tr2.step == 8 and tr2.init_from["step"] == 3 and int(tr2.sampled.sum()) == 8 * 16

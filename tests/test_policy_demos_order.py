@@ -91,3 +91,48 @@ def test_impatient_gives_up_in_phase_one_unless_the_first_block_is_only_refined(
     ex.phase, ex.refining = 2, False
     Env.steps = 279
     assert pol.act(None, Env()).shape == (2,)
+
+
+def test_generate_demos_passes_the_starts_to_each_episode_and_records_them(tmp_path, monkeypatch):
+    import json
+
+    seen: list[tuple] = []
+
+    def run(args: tuple) -> tuple[int, dict | None]:
+        seen.append(args)
+        return args[0], _fake_episode(args[0])
+
+    monkeypatch.setattr(demos_mod, "_run", run)
+    monkeypatch.setattr(demos_mod, "_worker_policy", lambda *a: None)
+    out = tmp_path / "ia.hdf5"
+    generate_demos(out, episodes=2, seed_start=2000, workers=1, progress=False, starts="independent-angles")
+    # 2001 fails (a multiple of 3): the two demonstrations are seeds 2000 and 2002
+    assert [a[0] for a in seen] == [2000, 2001, 2002] and {a[-1] for a in seen} == {"independent-angles"}
+    with h5py.File(out, "r") as f:
+        assert json.loads(f["data"].attrs["env_args"])["starts"] == "independent-angles"
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"starts": "tilted"}, ["--starts", "independent-angles", "tilted"]),
+    ({"starts": "independent-angles", "seed_start": 40}, ["--seed-start 40", "> 50"]),
+])
+def test_generate_demos_refuses_bad_starts_before_any_episode(tmp_path, monkeypatch, kw, words):
+    from s2r.core.errors import S2RError
+
+    monkeypatch.setattr(demos_mod, "_run", lambda a: pytest.fail("an episode ran"))
+    kw = {"seed_start": 2000, **kw}
+    with pytest.raises(S2RError) as e:
+        generate_demos(tmp_path / "x.hdf5", episodes=1, workers=1, progress=False, **kw)
+    assert all(w in str(e.value) for w in words) and not (tmp_path / "x.hdf5").exists()
+
+
+def test_episode_start_gives_the_spec_reset_or_each_block_its_own_angle():
+    from policy.pushl.task import episode_start, independent_angles_state, reset_state
+
+    assert episode_start(1234) == {"seed": 1234}
+    ia = episode_start(1234, "independent-angles")["init_state"]
+    spec = reset_state(1234)
+    assert np.array_equal(ia, independent_angles_state(1234))
+    assert np.array_equal(np.delete(ia, 5), np.delete(spec, 5)) and ia[5] != spec[5]
+    with pytest.raises(ValueError, match="starts must be one of"):
+        episode_start(1234, "wall")

@@ -87,9 +87,10 @@ class CollectedWindows:
         """What a checkpoint records of this file."""
         return {
             "path": self.source,
+            "kind": self.attrs.get("kind", "collected"),
             "fingerprint": self.fingerprint,
             "windows": len(self),
-            "episodes": int(len(self.rollouts.get("seed", []))),
+            "episodes": int(self.attrs.get("episodes", len(self.rollouts.get("seed", [])))),
             "checkpoint_sha256": self.attrs.get("checkpoint_sha256"),
         }
 
@@ -133,7 +134,7 @@ def load_collected(path: str | Path, T_p: int | None = None, T_s: int | None = N
     f = open_hdf5(path, "collected windows")
     with f:
         if f.attrs.get("format") != FORMAT or "dagger/windows" not in f:
-            hint = " (a demonstrations file? pass it as --data)" if "data" in f else ""
+            hint = " (a demonstrations file? pass it as --data or --extra-demos)" if "data" in f else ""
             raise ConfigError(f"collected windows {path}: not an {FORMAT} file (written by `s2r policy collect`){hint}")
         if int(f.attrs.get("version", -1)) > VERSION:
             raise ConfigError(f"collected windows {path}: version {f.attrs.get('version')} is newer than supported {VERSION}")
@@ -162,4 +163,39 @@ def load_collected(path: str | Path, T_p: int | None = None, T_s: int | None = N
         states=s.astype(np.float32), actions=a.astype(np.float32), valid=v.astype(bool),
         expert=arrays["expert"].astype(bool), episode=arrays["episode"], step=arrays["step"],
         rollouts=rollouts, attrs=attrs, source=str(path),
+    )
+
+
+def windows_from_demonstrations(path: str | Path, T_p: int, T_s: int, T_a: int,
+                                windows: str = "plan-starts") -> CollectedWindows:
+    """The training windows of a demonstrations file as fixed windows, to be drawn as an extra
+    source (``s2r policy train --extra-demos``, its share set by ``--extra-fraction``).
+
+    Each window is exactly the one :class:`policy.diffusion.dataset.WindowSampler` would draw
+    from ``path`` with these horizons and ``windows`` (``"plan-starts"`` or ``"all"``; padded
+    and flagged the same way); ``expert`` is True throughout (every action is the
+    demonstrator's), ``episode`` / ``step`` the episode index and the labelled step. The
+    checkpoint records it with ``kind = "demonstrations"``.
+
+    Raises:
+        ConfigError: the file cannot be read as demonstrations, or lacks ``plan_start``
+            for ``windows="plan-starts"``.
+    """
+    import torch
+
+    from policy.diffusion.dataset import WindowSampler, load_demonstrations
+
+    demos = load_demonstrations(path)
+    sampler = WindowSampler(demos, T_p=T_p, T_s=T_s, T_a=T_a, windows=windows)
+    which = torch.arange(sampler.n_demo)
+    states, actions, valid = sampler.get(which)
+    # (a window's start may lie before its episode's first step: its episode is the one of lo)
+    episode = np.searchsorted(demos.episode_ends, sampler.lo, side="right").astype(np.int32)
+    step = (sampler.starts - sampler.lo + T_s - 1).astype(np.int32)
+    return CollectedWindows(
+        states=states.numpy().astype(np.float32), actions=actions.numpy().astype(np.float32),
+        valid=valid.numpy().astype(bool), expert=np.ones(valid.shape, dtype=bool), episode=episode, step=step,
+        rollouts={}, attrs={"kind": "demonstrations", "episodes": demos.num_episodes, "windows_kept": windows,
+                            "demonstrations_fingerprint": demos.fingerprint, "T_s": T_s, "T_a": T_a},
+        source=str(path),
     )

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from policy.diffusion.checkpoint import check_fingerprint, file_sha256, load_checkpoint, save_checkpoint
-from policy.diffusion.collected import CollectedWindows, load_collected
+from policy.diffusion.collected import CollectedWindows, load_collected, windows_from_demonstrations
 from policy.diffusion.config import (
     PolicyConfig,
     TrainConfig,
@@ -205,9 +205,17 @@ class Trainer:
 
     def _extra_summary(self, x: CollectedWindows) -> dict[str, Any]:
         """A collected file's record, with the fraction of its state entries the normaliser
-        maps outside [-1, 1] (states the demonstrations never showed)."""
-        n = self.state_norm.normalize(x.states[x.valid]) if len(x) else np.zeros((0, 1))
-        return {**x.summary(), "outside_normalizer": float(np.mean(np.abs(n) > 1.0 + 1e-6)) if n.size else 0.0}
+        maps outside [-1, 1] (states the demonstrations never showed), measured as the model
+        sees them: in each window's block frame with ``frame = "block"`` (the normaliser's
+        frame there), else in the world frame."""
+        if not len(x):
+            return {**x.summary(), "outside_normalizer": 0.0}
+        S = torch.as_tensor(x.states)
+        if self.pcfg.frame == "block":
+            S = self._in_frame(S, torch.as_tensor(x.actions))[0]
+        n = self.state_norm.normalize(S[torch.as_tensor(x.valid)])
+        n = n.numpy() if isinstance(n, torch.Tensor) else np.asarray(n)
+        return {**x.summary(), "outside_normalizer": float(np.mean(np.abs(n) > 1.0 + 1e-6))}
 
     def init_weights(self, data: dict[str, Any], path: str | Path) -> None:
         """Start from checkpoint ``data``'s weights (raw, else its EMA weights) and EMA (its
@@ -312,7 +320,8 @@ def check_extra_fingerprints(ckpt: dict[str, Any], extras: Sequence[CollectedWin
     given = [x.fingerprint for x in extras]
     if have != given:
         raise ConfigError(
-            f"policy checkpoint {ckpt_path} was trained with {len(have)} --extra-data file(s), given {len(given)} "
+            f"policy checkpoint {ckpt_path} was trained with {len(have)} extra file(s) (--extra-data, then "
+            f"--extra-demos), given {len(given)} "
             f"{'that differ' if len(have) == len(given) else ''}".rstrip()
             + ": --resume needs the same files in the same order; to train on grown data, fine-tune into a new "
             "--out folder with --init CKPT"
@@ -365,9 +374,12 @@ def train(
     max_minutes: float | None = None,
     extra_data: Sequence[str | Path] = (),
     init: str | Path | None = None,
+    extra_demos: Sequence[str | Path] = (),
 ) -> Trainer:
     """Train (or resume, or fine-tune) one variant on a demonstration file (plus collected
-    windows ``extra_data``); returns the finished trainer.
+    windows ``extra_data``, and the windows of other demonstration files ``extra_demos``, drawn
+    as extra windows after them: :func:`policy.diffusion.collected.windows_from_demonstrations`,
+    with the run's ``windows`` setting); returns the finished trainer.
 
     ``policy_overrides`` keys are PolicyConfig fields or ``"sub.field"`` (e.g.
     ``"diffusion.input_perturbation"``: one field of a nested config).
@@ -436,6 +448,8 @@ def train(
         pcfg = with_overrides(PolicyConfig(variant=variant), policy_overrides or {})
         tcfg = replace(TrainConfig(), **(train_overrides or {}))
     extras = [load_collected(p, T_p=pcfg.T_p, T_s=pcfg.T_s) for p in extra_data]
+    extras += [windows_from_demonstrations(p, T_p=pcfg.T_p, T_s=pcfg.T_s, T_a=pcfg.T_a, windows=tcfg.windows)
+               for p in extra_demos]
     if ckpt is not None:
         check_extra_fingerprints(ckpt, extras, last)
     if steps is not None:

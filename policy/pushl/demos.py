@@ -37,6 +37,7 @@ import numpy as np
 
 from policy.pushl.env import PushLConfig
 from policy.pushl.evaluate import TEST_SEEDS, EpisodeResult, run_episode
+from policy.pushl.task import STARTS, episode_start
 from s2r.core.errors import S2RError
 from transforms.sim_mapping import wrap_angle
 
@@ -71,10 +72,11 @@ class _Impatient:
         return a
 
 
-def _episode(seed: int, max_steps: int, expert: str = "expert", replan_every: int | None = None) -> dict[str, Any] | None:
+def _episode(seed: int, max_steps: int, expert: str = "expert", replan_every: int | None = None,
+             starts: str = "seed") -> dict[str, Any] | None:
     pol = _Impatient(_worker_policy(expert, replan_every), int(0.56 * max_steps))
     try:
-        r: EpisodeResult = run_episode(pol, seed=seed, max_steps=max_steps)
+        r: EpisodeResult = run_episode(pol, max_steps=max_steps, **episode_start(seed, starts))
     except _GiveUp:
         return None
     if not r.success or r.steps < 1:  # an episode solved at reset teaches nothing (0 samples)
@@ -122,8 +124,8 @@ def _worker_policy(expert: str = "expert", replan_every: int | None = None):
 
 
 def _run(args: tuple) -> tuple[int, dict[str, Any] | None]:
-    seed, max_steps, expert, replan_every = args
-    return seed, _episode(seed, max_steps, expert, replan_every)
+    seed, max_steps, expert, replan_every, starts = args
+    return seed, _episode(seed, max_steps, expert, replan_every, starts)
 
 
 class _SeedPrefix:
@@ -170,10 +172,14 @@ def generate_demos(
     checkpoint_every: int = 20,
     expert: str = "expert",
     replan_every: int | None = None,
+    starts: str = "seed",
 ) -> dict[str, Any]:
     """Run the expert from ``seed_start`` upwards until ``episodes`` successes; write them to ``out``.
 
     ``expert`` / ``replan_every``: the demonstrator (:func:`policy.pushl.policy.load_expert`).
+    ``starts``: where each seed's episode starts (:data:`policy.pushl.task.STARTS`: the SPEC
+    reset, or the same positions with each block at its own angle); recorded in the file's
+    attributes, and each demonstration keeps its ``init_state``.
 
     The file is (re)written atomically every ``checkpoint_every`` new demonstrations,
     so an interrupted run leaves a valid, smaller file.
@@ -185,6 +191,11 @@ def generate_demos(
         raise S2RError(f"--episodes must be >= 1, got {episodes}")
     if workers < 1:
         raise S2RError(f"--workers must be >= 1, got {workers}")
+    if starts not in STARTS:
+        raise S2RError(f"--starts must be one of {', '.join(STARTS)}, got {starts!r}")
+    if starts == "independent-angles" and seed_start <= 50:
+        raise S2RError(f"--seed-start {seed_start}: --starts independent-angles needs seeds > 50 "
+                       "(seeds <= 50 start the blocks at a wall, at one angle)")
     test = set(TEST_SEEDS)
 
     load_expert_check = _worker_policy(expert, replan_every)  # a bad expert name fails here, before any work
@@ -194,7 +205,7 @@ def generate_demos(
         s = seed_start
         while True:
             if s not in test:
-                yield (s, max_steps, expert, replan_every)
+                yield (s, max_steps, expert, replan_every, starts)
             s += 1
 
     prefix = _SeedPrefix(seed_start, test)
@@ -229,7 +240,8 @@ def generate_demos(
             if checkpoint_every and n // checkpoint_every > last_checkpoint and n < episodes:
                 last_checkpoint = n // checkpoint_every
                 write_demos(out, prefix.successes, seed_start=seed_start, attempted=prefix.attempted,
-                            max_steps=max_steps, expert=expert, replan_every=replan_every, partial=True)
+                            max_steps=max_steps, expert=expert, replan_every=replan_every, starts=starts,
+                            partial=True)
             if n >= episodes:
                 break
             if not prefix.arrived_successes and arrived >= GIVE_UP_AFTER:
@@ -245,7 +257,7 @@ def generate_demos(
     results = prefix.successes[:episodes]
     attempted = prefix.attempted_for(episodes)
     write_demos(out, results, seed_start=seed_start, attempted=attempted, max_steps=max_steps,
-                expert=expert, replan_every=replan_every)
+                expert=expert, replan_every=replan_every, starts=starts)
     p = Path(out)
     return {
         "path": str(p),

@@ -185,6 +185,23 @@ def independent_angles_state(seed: int) -> NDArray[np.float64]:
     return state
 
 
+#: where an episode of a seed starts: ``"seed"``, the SPEC reset (both blocks at one angle), or
+#: ``"independent-angles"`` (:func:`independent_angles_state`: each block at its own angle)
+STARTS = ("seed", "independent-angles")
+
+
+def episode_start(seed: int, starts: str = "seed") -> dict[str, Any]:
+    """The start of seed ``seed``'s episode as keyword arguments of ``run_episode``:
+    ``{"seed": seed}`` for ``starts="seed"``, ``{"init_state": independent_angles_state(seed)}``
+    for ``"independent-angles"``. Raises ValueError for another ``starts`` (naming
+    :data:`STARTS`) or, with independent angles, a seed <= 50."""
+    if starts == "seed":
+        return {"seed": int(seed)}
+    if starts == "independent-angles":
+        return {"init_state": independent_angles_state(seed)}
+    raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
+
+
 def summarize_episodes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """The seed's evaluation statistics (SPEC section 3) over per-episode summaries, each
     with ``success`` (bool), ``max_reward`` (float) and ``steps`` (int).

@@ -28,10 +28,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--steps", type=at.positive_int(), default=None, help="total optimiser steps (default 20000)")
     p.add_argument("--batch", type=at.positive_int(), default=None, help="batch size (default 128)")
     p.add_argument("--resume", action="store_true",
-                   help="continue from OUT/last.pt (same --data and --extra-data required)")
+                   help="continue from OUT/last.pt (same --data, --extra-data and --extra-demos required)")
     p.add_argument("--extra-data", action="append", default=[], metavar="COLLECTED",
                    help="collected windows (`s2r policy collect`), drawn with the demonstration windows, uniformly "
                         "over all windows; repeatable")
+    p.add_argument("--extra-demos", action="append", default=[], metavar="DEMOS",
+                   help="another demonstrations file whose windows (as --windows says) are drawn as extra windows, "
+                        "beside --extra-data: with --extra-fraction F they make that share of each batch; repeatable")
     p.add_argument("--init", default=None, metavar="CKPT",
                    help="fine-tune: a new run in --out starting from CKPT's weights, EMA, normalisers and configs "
                         "(fresh optimiser and schedule over --steps; the network cannot change)")
@@ -74,7 +77,7 @@ def register(subparsers: Any) -> None:
                    help="rot180: also train on windows turned by pi about the goal rectangle's centre "
                         "(the swapped tiling; windows near a wall are left as they are) (new runs only; default none)")
     p.add_argument("--extra-fraction", type=at.float_in(0.0, 1.0, hi_open=True), default=None,
-                   help="share of each batch drawn from the --extra-data windows (default 0 = uniform over all "
+                   help="share of each batch drawn from the --extra-data and --extra-demos windows (default 0 = uniform over all "
                         "windows, each source by its window count)")
     p.add_argument("--windows", choices=list(WINDOW_SETS), default=None,
                    help="demonstration windows trained on: all (default), or plan-starts: only those whose labelled "
@@ -263,7 +266,7 @@ def _train(args: argparse.Namespace) -> int:
             t_over[key] = getattr(args, key)
     tr = train(args.data, args.variant, args.out, steps=args.steps, batch_size=args.batch, resume=args.resume,
                policy_overrides=p_over, train_overrides=t_over, max_minutes=args.minutes,
-               extra_data=args.extra_data, init=args.init)
+               extra_data=args.extra_data, init=args.init, extra_demos=args.extra_demos)
     print(f"trained {args.variant}: {tr.step} steps, {tr.train_seconds / 60:.1f} min; checkpoint {tr.out_dir / 'last.pt'}",
           file=sys.stderr)
     return 0
