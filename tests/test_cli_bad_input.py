@@ -249,6 +249,8 @@ CASES = [
     ("train-seed", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--seed", "-2"], "--seed"),
     ("train-extra-demos-missing", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
                                    "--extra-demos", "missing.hdf5"], "missing.hdf5"),
+    ("train-extra-demos-not-hdf5", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
+                                    "--extra-demos", "{text}"], "not a readable HDF5 file"),
     ("train-down-dims", ["policy", "train", "--data", "{demos}", "--variant", "dp", "--out", "run", "--down-dims", "a,b"],
      "--down-dims"),
     ("train-cond-encoder-0", ["policy", "train", "--data", "{demos}", "--variant", "ours", "--out", "run",
