@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from policy.diffusion.dataset import arrays_fingerprint, open_hdf5
+from policy.diffusion.dataset import WindowSampler, arrays_fingerprint, load_demonstrations, open_hdf5
 from s2r.core.errors import ConfigError
 
 FORMAT = "s2r.dagger"
@@ -182,8 +182,6 @@ def windows_from_demonstrations(path: str | Path, T_p: int, T_s: int, T_a: int,
             for ``windows="plan-starts"``.
     """
     import torch
-
-    from policy.diffusion.dataset import WindowSampler, load_demonstrations
 
     demos = load_demonstrations(path)
     sampler = WindowSampler(demos, T_p=T_p, T_s=T_s, T_a=T_a, windows=windows)

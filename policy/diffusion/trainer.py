@@ -213,8 +213,7 @@ class Trainer:
         S = torch.as_tensor(x.states)
         if self.pcfg.frame == "block":
             S = self._in_frame(S, torch.as_tensor(x.actions))[0]
-        n = self.state_norm.normalize(S[torch.as_tensor(x.valid)])
-        n = n.numpy() if isinstance(n, torch.Tensor) else np.asarray(n)
+        n = self.state_norm.normalize(S[torch.as_tensor(x.valid)]).numpy()
         return {**x.summary(), "outside_normalizer": float(np.mean(np.abs(n) > 1.0 + 1e-6))}
 
     def init_weights(self, data: dict[str, Any], path: str | Path) -> None:
