@@ -136,3 +136,20 @@ def test_episode_start_gives_the_spec_reset_or_each_block_its_own_angle():
     assert np.array_equal(np.delete(ia, 5), np.delete(spec, 5)) and ia[5] != spec[5]
     with pytest.raises(ValueError, match="starts must be one of"):
         episode_start(1234, "wall")
+
+
+def test_the_committed_independent_angle_demonstrations_start_where_their_seeds_say():
+    from pathlib import Path
+
+    from policy.pushl.demos import read_demos
+    from policy.pushl.task import independent_angles_state
+
+    path = Path(__file__).resolve().parent.parent / "fixtures" / "demos" / "pushl_expert_ia_10800_10968.hdf5"
+    demos, env_args = read_demos(path)
+    seeds = [d["seed"] for d in demos]
+    assert len(demos) == 120 and seeds == sorted(set(seeds)) and 10800 <= seeds[0] and seeds[-1] <= 10968
+    assert [m["starts"] for m in env_args["merged_from"]] == ["independent-angles"] * 2  # two merged runs
+    for d in demos[:: 20]:
+        assert np.allclose(d["init_state"], independent_angles_state(d["seed"]))
+        assert d["plan_start"][0] == 1 and len(d["plan_start"]) == len(d["actions"])
+    assert sum(len(d["actions"]) for d in demos) == 29377

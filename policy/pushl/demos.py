@@ -355,7 +355,8 @@ def merge_demo_files(inputs: list[str | os.PathLike], out: str | os.PathLike, li
     ``max_steps``: one entry per input, the longest demonstration (control steps at 10 Hz)
     kept from that file, None keeping all; e.g. ``[None, 340]`` keeps every expert
     demonstration and only a policy's successes of at most 340 steps (its faster ones). Each
-    source's kept count and cap are recorded in the output's ``merged_from``."""
+    source's kept count and cap (and its ``actor`` and ``starts``, where it records them) are
+    recorded in the output's ``merged_from``."""
     caps = [None] * len(inputs) if max_steps is None else list(max_steps)
     if len(caps) != len(inputs):
         raise S2RError(f"merge_demo_files: {len(caps)} max_steps entries for {len(inputs)} input files; give one each")
@@ -369,7 +370,8 @@ def merge_demo_files(inputs: list[str | os.PathLike], out: str | os.PathLike, li
         kept = [d for d in demos if cap is None or len(d["actions"]) <= cap]
         sources.append({"file": Path(p).name, "demos": len(demos), "expert": args.get("expert"),
                         **({"max_steps": int(cap), "kept": len(kept)} if cap is not None else {}),
-                        **({"actor": args["actor"]} if "actor" in args else {})})  # a policy's own rollouts
+                        **({"actor": args["actor"]} if "actor" in args else {}),  # a policy's own rollouts
+                        **({"starts": args["starts"]} if "starts" in args else {})})  # where its episodes started
         for d in kept:
             seen.setdefault(d["seed"], d)
     demos = [seen[k] for k in sorted(seen)]
