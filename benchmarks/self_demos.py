@@ -37,7 +37,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from policy.pushl.task import STARTS  # noqa: E402  (where each seed's episode starts)
+from policy.pushl.task import STARTS, starts_problem  # noqa: E402  (where each seed's episode starts)
 
 #: seeds the levers are judged on (``benchmarks/policy_levers.md``): never training data here
 VALIDATION_SEEDS = range(5000, 6000)
@@ -137,9 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         if val:
             raise S2RError(f"--seeds: {len(val)} seed(s) from {val[0]} on lie in 5000-5999, the validation seeds the "
                            "levers are judged on; collect on others (e.g. 8000-8399)")
-        if a.starts == "independent-angles" and min(seeds) <= 50:
-            raise S2RError(f"--seeds: --starts independent-angles needs seeds > 50 (got {min(seeds)}: the wall starts "
-                           "have one angle)")
+        problem = starts_problem(a.starts, min(seeds))
+        if problem:
+            raise S2RError(f"--seeds: {problem}")
         if not 1 <= a.max_steps <= 10000 or not 1 <= a.workers <= 64:
             raise S2RError(f"--max-steps ({a.max_steps}) must be in 1..10000 and --workers ({a.workers}) in 1..64")
         if a.keep_max_steps is not None and not 1 <= a.keep_max_steps <= a.max_steps:

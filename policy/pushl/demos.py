@@ -37,7 +37,7 @@ import numpy as np
 
 from policy.pushl.env import PushLConfig
 from policy.pushl.evaluate import TEST_SEEDS, EpisodeResult, run_episode
-from policy.pushl.task import STARTS, episode_start
+from policy.pushl.task import episode_start, starts_problem
 from s2r.core.errors import S2RError
 from transforms.sim_mapping import wrap_angle
 
@@ -191,11 +191,9 @@ def generate_demos(
         raise S2RError(f"--episodes must be >= 1, got {episodes}")
     if workers < 1:
         raise S2RError(f"--workers must be >= 1, got {workers}")
-    if starts not in STARTS:
-        raise S2RError(f"--starts must be one of {', '.join(STARTS)}, got {starts!r}")
-    if starts == "independent-angles" and seed_start <= 50:
-        raise S2RError(f"--seed-start {seed_start}: --starts independent-angles needs seeds > 50 "
-                       "(seeds <= 50 start the blocks at a wall, at one angle)")
+    problem = starts_problem(starts, seed_start)
+    if problem:
+        raise S2RError(f"--seed-start {seed_start}: {problem}")
     test = set(TEST_SEEDS)
 
     load_expert_check = _worker_policy(expert, replan_every)  # a bad expert name fails here, before any work

@@ -190,6 +190,19 @@ def independent_angles_state(seed: int) -> NDArray[np.float64]:
 STARTS = ("seed", "independent-angles")
 
 
+def starts_problem(starts: str, first_seed: int) -> str | None:
+    """Why episodes of seeds from ``first_seed`` up cannot start as ``starts`` says (a line
+    naming the flag and what is expected), or None: ``starts`` must be one of :data:`STARTS`,
+    and independent angles need seeds > 50 (the wall starts have one angle). Callers check
+    it where the arguments enter, before any episode runs."""
+    if starts not in STARTS:
+        return f"--starts must be one of {', '.join(STARTS)}, got {starts!r}"
+    if starts == "independent-angles" and first_seed <= 50:
+        return (f"--starts independent-angles needs seeds > 50 (got {first_seed}: seeds <= 50 start the blocks "
+                "at a wall, at one angle)")
+    return None
+
+
 def episode_start(seed: int, starts: str = "seed") -> dict[str, Any]:
     """The start of seed ``seed``'s episode as keyword arguments of ``run_episode``:
     ``{"seed": seed}`` for ``starts="seed"``, ``{"init_state": independent_angles_state(seed)}``
