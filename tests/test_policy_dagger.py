@@ -180,3 +180,24 @@ def test_collect_cli_json(setup, tmp_path, capsys):
     assert (res["episodes"], res["windows"], res["labels"]) == (1, 1, 1) and res["expert_targets_per_label"] == 7
     assert res["label_seconds"] > 0 and res["seconds_per_label"] > 0 and "successes" in res
     assert load_collected(out).attrs["seeds"] == [6002]
+
+
+def test_collect_on_independent_angle_starts(setup, tmp_path, capsys):
+    """--starts independent-angles: each rollout starts at that seed's independent-angle state,
+    recorded in the file; seeds <= 50 and unknown values are refused before any rollout."""
+    from policy.pushl.task import independent_angles_state, reset_state
+
+    out = tmp_path / "ia.hdf5"
+    assert main(["policy", "collect", "--checkpoint", str(setup["ckpt"]), "--seeds", "6002", "--max-steps", "1",
+                 "--starts", "independent-angles", "--out", str(out), "--json"]) == 0
+    c = load_collected(out)
+    assert c.attrs["starts"] == "independent-angles" and load_collected(setup["collected"]).attrs["starts"] == "seed"
+    init = c.rollouts["init_state"][0]
+    assert np.array_equal(init, independent_angles_state(6002)) and init[2] != init[5]
+    assert not np.array_equal(init, reset_state(6002))
+    with pytest.raises(S2RError, match="seeds > 50"):
+        collect(setup["ckpt"], [50, 6000], tmp_path / "w.hdf5", max_steps=1, progress=False,
+                starts="independent-angles")
+    with pytest.raises(S2RError, match="--starts must be one of"):
+        collect(setup["ckpt"], [6000], tmp_path / "w.hdf5", max_steps=1, progress=False, starts="corners")
+    assert not (tmp_path / "w.hdf5").exists()

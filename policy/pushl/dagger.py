@@ -34,7 +34,7 @@ from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import refuse_test_seeds, run_episode
 from policy.pushl.perturbed_expert import PerturbConfig, PerturbedExpert
 from policy.pushl.policy import Policy, expert_config, load_expert, uses_env
-from policy.pushl.task import reset_state
+from policy.pushl.task import independent_angles_state, reset_state, starts_problem
 from s2r.core.errors import S2RError
 
 
@@ -151,6 +151,7 @@ class CollectSettings:
     replan_every: int | None = 4
     actor: str = "policy"  # "policy": the checkpoint; "perturbed-expert": the expert with disturbances
     perturb: PerturbConfig | None = None  # the disturbances of the perturbed-expert actor
+    starts: str = "seed"  # where rollouts start: policy.pushl.task.STARTS
 
 
 #: rollout actors of :func:`collect`
@@ -181,7 +182,7 @@ def _labeller(st: CollectSettings) -> Labeller:
 def collect_episode(seed: int, st: CollectSettings) -> dict[str, Any]:
     """One rollout of the checkpoint from ``seed`` with its labelled windows."""
     lab = _labeller(st)
-    init = reset_state(int(seed))
+    init = independent_angles_state(int(seed)) if st.starts == "independent-angles" else reset_state(int(seed))
     if hasattr(lab.policy, "seed_episode"):
         lab.policy.seed_episode(int(seed))  # the disturbances depend on the seed only
     lab.begin(init)
@@ -199,7 +200,7 @@ def _run(args: tuple[int, CollectSettings]) -> dict[str, Any]:
 
 def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_steps: int = 500, workers: int = 1,
             expert: str = "expert", replan_every: int | None = 4, progress: bool = True,
-            actor: str = "policy", perturb: PerturbConfig | None = None) -> dict[str, Any]:
+            actor: str = "policy", perturb: PerturbConfig | None = None, starts: str = "seed") -> dict[str, Any]:
     """Roll ``checkpoint`` out on ``seeds`` (test seeds refused), label, write ``out``
     (:func:`policy.diffusion.collected.write_collected`); returns the counts.
 
@@ -207,6 +208,10 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
     of ``perturb`` (:mod:`policy.pushl.perturbed_expert`; default :class:`PerturbConfig`),
     labelled at the disturbed steps and just after them; ``checkpoint`` then only gives the
     window horizons (T_s, T_a, T_p) of the policy the windows are for.
+
+    ``starts`` (:data:`policy.pushl.task.STARTS`): ``"seed"``, the SPEC reset of each seed, or
+    ``"independent-angles"`` (:func:`policy.pushl.task.independent_angles_state`: each block at
+    its own angle; seeds > 50); recorded in the file.
 
     Raises:
         S2RError: test seeds, bad counts, an unknown expert or actor, a bad checkpoint or
@@ -218,6 +223,9 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
 
     seeds = [int(s) for s in seeds]
     check_training_seeds(seeds)  # also refuses an empty list
+    problem = starts_problem(starts, min(seeds))
+    if problem:
+        raise S2RError(problem)
     if max_steps < 1 or workers < 1:
         raise S2RError(f"--max-steps ({max_steps}) and --workers ({workers}) must be >= 1")
     ckpt = load_checkpoint(checkpoint)
@@ -230,7 +238,7 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
         perturb.validate()
     else:
         perturb = None
-    st = CollectSettings(str(checkpoint), int(max_steps), expert, replan_every, actor, perturb)
+    st = CollectSettings(str(checkpoint), int(max_steps), expert, replan_every, actor, perturb, starts)
     t_start = time.perf_counter()
     bar = None
     if progress:
@@ -277,7 +285,7 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
         "T_s": pcfg.T_s, "T_a": pcfg.T_a, "T_p": T_p, "seeds": np.asarray(seeds, dtype=np.int64),
         "max_steps": int(max_steps), "expert": expert, "expert_config": json.dumps(expert_cfg, default=str),
         "replan_every": -1 if replan_every is None else int(replan_every), "workers": int(workers), **counts,
-        "perturb_config": json.dumps(asdict(perturb) if perturb is not None else None),
+        "perturb_config": json.dumps(asdict(perturb) if perturb is not None else None), "starts": starts,
     }
     cw = CollectedWindows(
         states=stack("states", (0, T_p, pcfg.state_dim), np.float32),
