@@ -34,7 +34,7 @@ from policy.pushl.env import PushLEnv
 from policy.pushl.evaluate import refuse_test_seeds, run_episode
 from policy.pushl.perturbed_expert import PerturbConfig, PerturbedExpert
 from policy.pushl.policy import Policy, expert_config, load_expert, uses_env
-from policy.pushl.task import independent_angles_state, reset_state, starts_problem
+from policy.pushl.task import start_state, starts_problem
 from s2r.core.errors import S2RError
 
 
@@ -182,7 +182,7 @@ def _labeller(st: CollectSettings) -> Labeller:
 def collect_episode(seed: int, st: CollectSettings) -> dict[str, Any]:
     """One rollout of the checkpoint from ``seed`` with its labelled windows."""
     lab = _labeller(st)
-    init = independent_angles_state(int(seed)) if st.starts == "independent-angles" else reset_state(int(seed))
+    init = start_state(int(seed), st.starts)
     if hasattr(lab.policy, "seed_episode"):
         lab.policy.seed_episode(int(seed))  # the disturbances depend on the seed only
     lab.begin(init)

@@ -203,16 +203,25 @@ def starts_problem(starts: str, first_seed: int) -> str | None:
     return None
 
 
-def episode_start(seed: int, starts: str = "seed") -> dict[str, Any]:
-    """The start of seed ``seed``'s episode as keyword arguments of ``run_episode``:
-    ``{"seed": seed}`` for ``starts="seed"``, ``{"init_state": independent_angles_state(seed)}``
-    for ``"independent-angles"``. Raises ValueError for another ``starts`` (naming
+def start_state(seed: int, starts: str = "seed") -> NDArray[np.float64]:
+    """The initial state (8,) of seed ``seed``'s episode (sim units, rad; before the settling
+    step): :func:`reset_state` for ``starts="seed"``, :func:`independent_angles_state` for
+    ``"independent-angles"``. Raises ValueError for another ``starts`` (naming
     :data:`STARTS`) or, with independent angles, a seed <= 50."""
     if starts == "seed":
-        return {"seed": int(seed)}
+        return reset_state(seed)
     if starts == "independent-angles":
-        return {"init_state": independent_angles_state(seed)}
+        return independent_angles_state(seed)
     raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
+
+
+def episode_start(seed: int, starts: str = "seed") -> dict[str, Any]:
+    """The start of seed ``seed``'s episode as keyword arguments of ``run_episode``:
+    ``{"seed": seed}`` for ``starts="seed"``, else ``{"init_state": start_state(seed, starts)}``
+    (the errors of :func:`start_state`)."""
+    if starts == "seed":
+        return {"seed": int(seed)}
+    return {"init_state": start_state(seed, starts)}
 
 
 def summarize_episodes(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
