@@ -13,8 +13,11 @@ pusher up to 20 units) in the pure simulation (:func:`policy.pushl.evaluate.eval
 no rendering), one process per policy (``--workers`` at a time; each reports every 10 episodes
 on stderr), and prints per configuration
 the successes of each policy, then each policy's total, mean score and the exact McNemar test
-against the first (:func:`policy.pushl.paired.paired_successes`). Screen on these, judge the
-12 after.
+against the first (:func:`policy.pushl.paired.paired_successes`); ``--json`` rows also hold
+each episode (start name, success, max reward, steps, in start order), so runs of different
+sessions on the same ``--seed`` can be paired. Screen on these, judge the 12 after; a
+sampling or checkpoint chosen on one ``--seed`` is judged again on a fresh one (session 37:
+``ours.pt``, whose sampler was chosen on seed 34's 85/120, made 77/120 on seed 37).
 """
 
 from __future__ import annotations
@@ -108,7 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         rows.append({"policy": r["policy"], "episodes": r["episodes"], "successes": r["successes"],
                      "mean_score": r["mean_score"], "minutes": r["minutes"],
                      "per_configuration": {n: sum(ok[i * args.copies:(i + 1) * args.copies]) for i, n in enumerate(names)},
-                     "paired_with_baseline": paired_successes(ok, ok0)})
+                     "paired_with_baseline": paired_successes(ok, ok0),
+                     "per_episode": [{"name": n, "success": bool(e["success"]), "max_reward": float(e["max_reward"]),
+                                      "steps": int(e["steps"])} for (n, _), e in zip(starts, r["per_episode"])]})
     out = {"configs": str(args.configs), "copies": args.copies, "seed": args.seed, "max_steps": args.max_steps,
            "rows": rows}
     if args.json:

@@ -65,6 +65,12 @@ def test_the_benchmark_pairs_every_policy_with_the_first(capsys, tmp_path):
     assert [Path(r["policy"]).name for r in rows] == ["ours.pt", "expert"]
     assert all(r["episodes"] == 12 and sum(r["per_configuration"].values()) == r["successes"] for r in rows)
     assert rows[0]["paired_with_baseline"]["first_only"] == rows[0]["paired_with_baseline"]["second_only"] == 0
+    for r in rows:  # each episode, in start order, with the start's name: runs on one seed pair across sessions
+        eps = r["per_episode"]
+        assert [e["name"] for e in eps] == [f"{n} #0" for n, _ in load_named_init_states(CONFIGS)]
+        assert sum(e["success"] for e in eps) == r["successes"]
+        assert all(e["steps"] <= 2 and 0.0 <= e["max_reward"] <= 1.0 for e in eps)
+        assert np.mean([e["max_reward"] for e in eps]) == pytest.approx(r["mean_score"])
     saved = json.loads(out_starts.read_text())
     assert len(saved) == 12 and saved[0]["name"] == "near, small turn #0"
 
