@@ -37,7 +37,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from policy.pushl.task import STARTS, starts_problem  # noqa: E402  (where each seed's episode starts)
+from policy.pushl.task import STARTS, STARTS_HELP, starts_problem  # noqa: E402  (where each seed's episode starts)
 
 #: seeds the levers are judged on (``benchmarks/policy_levers.md``): never training data here
 VALIDATION_SEEDS = range(5000, 6000)
@@ -125,9 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--candidates", type=int, default=None,
                     help="plans per call, replacing the checkpoint's (an EMA snapshot holds 1; ours.pt 8)")
     ap.add_argument("--temperature", type=float, default=None, help="initial-noise temperature, replacing the checkpoint's")
-    ap.add_argument("--starts", choices=STARTS, default="seed",
-                    help="seed: the SPEC reset of each seed (both blocks at one angle); independent-angles: the "
-                         "same positions with each block at its own angle (seeds > 50)")
+    ap.add_argument("--starts", choices=STARTS, default="seed", help=STARTS_HELP)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     try:

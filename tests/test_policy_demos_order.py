@@ -153,3 +153,30 @@ def test_the_committed_independent_angle_demonstrations_start_where_their_seeds_
         assert np.allclose(d["init_state"], independent_angles_state(d["seed"]))
         assert d["plan_start"][0] == 1 and len(d["plan_start"]) == len(d["actions"])
     assert sum(len(d["actions"]) for d in demos) == 29377
+
+
+def test_near_goal_starts_put_both_blocks_by_the_goal_apart_and_unsolved():
+    import shapely.geometry as sg
+
+    from policy.pushl.task import (
+        BLOCK_NAMES, NEAR_GOAL_HALF_WIDTH, _polygon, episode_start, evaluate_poses, near_goal_state,
+    )
+    from transforms.blocks import PUSHER_RADIUS, goal_rectangle_centre
+
+    c = goal_rectangle_centre()
+    angle_gaps = []
+    for seed in range(11031, 11081):
+        s = near_goal_state(seed)
+        assert s.shape == (8,) and np.array_equal(s, near_goal_state(seed))  # deterministic
+        assert np.array_equal(episode_start(seed, "near-goal")["init_state"], s)
+        poses = s[:6].reshape(2, 3)
+        assert np.all(np.abs(poses[:, :2] - c) <= NEAR_GOAL_HALF_WIDTH)
+        b0, b1 = (_polygon(n, p) for n, p in zip(BLOCK_NAMES, poses))
+        assert not b0.intersects(b1)
+        assert min(b0.distance(sg.Point(*s[6:])), b1.distance(sg.Point(*s[6:]))) > PUSHER_RADIUS + 2.0
+        assert not evaluate_poses(poses)["success"]
+        angle_gaps.append(abs((poses[0, 2] - poses[1, 2] + np.pi) % (2 * np.pi) - np.pi))
+    # each block at its own angle: the two angles differ (the SPEC reset gives one angle to both)
+    assert np.median(angle_gaps) > 0.5
+    with pytest.raises(ValueError, match="must be >= 0"):
+        near_goal_state(-1)

@@ -209,9 +209,10 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
     labelled at the disturbed steps and just after them; ``checkpoint`` then only gives the
     window horizons (T_s, T_a, T_p) of the policy the windows are for.
 
-    ``starts`` (:data:`policy.pushl.task.STARTS`): ``"seed"``, the SPEC reset of each seed, or
+    ``starts`` (:data:`policy.pushl.task.STARTS`): ``"seed"``, the SPEC reset of each seed,
     ``"independent-angles"`` (:func:`policy.pushl.task.independent_angles_state`: each block at
-    its own angle; seeds > 50); recorded in the file.
+    its own angle; seeds > 50) or ``"near-goal"`` (:func:`policy.pushl.task.near_goal_state`);
+    recorded in the file.
 
     Raises:
         S2RError: test seeds, bad counts, an unknown expert or actor, a bad checkpoint or

@@ -178,7 +178,8 @@ def generate_demos(
 
     ``expert`` / ``replan_every``: the demonstrator (:func:`policy.pushl.policy.load_expert`).
     ``starts``: where each seed's episode starts (:data:`policy.pushl.task.STARTS`: the SPEC
-    reset, or the same positions with each block at its own angle); recorded in the file's
+    reset, the same positions with each block at its own angle, or both blocks by the goal);
+    recorded in the file's
     attributes, and each demonstration keeps its ``init_state``.
 
     The file is (re)written atomically every ``checkpoint_every`` new demonstrations,

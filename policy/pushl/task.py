@@ -42,7 +42,7 @@ import numpy as np
 import shapely.geometry as sg
 from numpy.typing import ArrayLike, NDArray
 
-from transforms.blocks import BLOCK_NAMES, BLOCKS, keypoints_at, outline_at
+from transforms.blocks import BLOCK_NAMES, BLOCKS, PUSHER_RADIUS, goal_rectangle_centre, keypoints_at, outline_at
 
 #: The four static walls (endpoints in sim units) and their radius.
 WALLS: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = (
@@ -185,9 +185,55 @@ def independent_angles_state(seed: int) -> NDArray[np.float64]:
     return state
 
 
-#: where an episode of a seed starts: ``"seed"``, the SPEC reset (both blocks at one angle), or
-#: ``"independent-angles"`` (:func:`independent_angles_state`: each block at its own angle)
-STARTS = ("seed", "independent-angles")
+#: half-width (sim units) of the square about the goal rectangle's centre that
+#: :func:`near_goal_state` draws both block origins from
+NEAR_GOAL_HALF_WIDTH = 90.0
+#: draws :func:`near_goal_state` tries before it gives up (never reached in practice: seeds
+#: 0-299 take 2.3 draws on average)
+NEAR_GOAL_TRIES = 1000
+
+
+def near_goal_state(seed: int) -> NDArray[np.float64]:
+    """A start (8,) with both blocks near the goal, each at its own angle: not the SPEC's reset
+    distribution (which rarely puts both blocks by the goal, and then at one angle), the one
+    of a person who sets the blocks down by the goal, each turned anyhow, e.g. a half turn from
+    its slot, so they must be turned and exchanged within the goal's reach.
+
+    From ``RandomState(seed)``, per draw in this order: the two block origins (u0, v0, u1, v1)
+    uniform in the goal rectangle's centre +- :data:`NEAR_GOAL_HALF_WIDTH` sim units, the two
+    angles uniform in [-pi, pi) rad, the pusher (u, v) uniform in [50, 450). A draw is kept when
+    the blocks do not overlap, the pusher lies clear of both (more than its radius + 2 units
+    from each outline) and the goal is not already filled; else the next draw. Raises
+    ValueError for a negative seed or if :data:`NEAR_GOAL_TRIES` draws all fail."""
+    seed = int(seed)
+    if seed < 0:
+        raise ValueError(f"near_goal_state: seed {seed} must be >= 0")
+    c = goal_rectangle_centre()
+    rs = np.random.RandomState(seed)
+    for _ in range(NEAR_GOAL_TRIES):
+        pos = c + rs.uniform(-NEAR_GOAL_HALF_WIDTH, NEAR_GOAL_HALF_WIDTH, (2, 2))
+        ang = rs.uniform(-np.pi, np.pi, 2)
+        agent = rs.uniform(50.0, 450.0, 2)
+        poses = np.column_stack([pos, ang])
+        b0, b1 = (_polygon(n, pose) for n, pose in zip(BLOCK_NAMES, poses))
+        pusher = sg.Point(*agent)
+        if b0.intersects(b1) or min(b0.distance(pusher), b1.distance(pusher)) <= PUSHER_RADIUS + 2.0:
+            continue
+        if evaluate_poses(poses)["success"]:
+            continue
+        return np.concatenate([poses.reshape(-1), agent]).astype(float)
+    raise ValueError(f"near_goal_state: no valid start in {NEAR_GOAL_TRIES} draws for seed {seed}")
+
+
+#: where an episode of a seed starts: ``"seed"``, the SPEC reset (both blocks at one angle),
+#: ``"independent-angles"`` (:func:`independent_angles_state`: each block at its own angle) or
+#: ``"near-goal"`` (:func:`near_goal_state`: both blocks by the goal, each at its own angle)
+STARTS = ("seed", "independent-angles", "near-goal")
+#: the command lines' help for a ``--starts`` flag (one text for every command that has one)
+STARTS_HELP = ("where each seed's episode starts: seed = the SPEC reset (both blocks at one angle; default), "
+               "independent-angles = the same positions with each block at its own angle (seeds > 50), "
+               f"near-goal = both block origins within +-{NEAR_GOAL_HALF_WIDTH:g} units (each coordinate) of the goal's "
+               "centre, each block at its own angle")
 
 
 def starts_problem(starts: str, first_seed: int) -> str | None:
@@ -206,12 +252,14 @@ def starts_problem(starts: str, first_seed: int) -> str | None:
 def start_state(seed: int, starts: str = "seed") -> NDArray[np.float64]:
     """The initial state (8,) of seed ``seed``'s episode (sim units, rad; before the settling
     step): :func:`reset_state` for ``starts="seed"``, :func:`independent_angles_state` for
-    ``"independent-angles"``. Raises ValueError for another ``starts`` (naming
-    :data:`STARTS`) or, with independent angles, a seed <= 50."""
+    ``"independent-angles"``, :func:`near_goal_state` for ``"near-goal"``. Raises ValueError
+    for another ``starts`` (naming :data:`STARTS`) or, with independent angles, a seed <= 50."""
     if starts == "seed":
         return reset_state(seed)
     if starts == "independent-angles":
         return independent_angles_state(seed)
+    if starts == "near-goal":
+        return near_goal_state(seed)
     raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
 
 

@@ -10,7 +10,7 @@ from typing import Any
 
 from policy.diffusion.config import MAX_CANDIDATES, PREDICTION_TYPES, SAMPLERS, T0_TERMS, TIMESTEP_SAMPLERS, WINDOW_SETS
 from policy.pushl.policy import EXPERTS
-from policy.pushl.task import STARTS
+from policy.pushl.task import STARTS, STARTS_HELP
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.core.errors import S2RError
@@ -154,9 +154,7 @@ def register(subparsers: Any) -> None:
                    help="perturbed-expert: offset targets lie LO-HI sim units from the pusher (default 10,40)")
     c.add_argument("--label-after", type=at.nonneg_int(), default=12,
                    help="perturbed-expert: steps after a disturbance that are still labelled (default 12)")
-    c.add_argument("--starts", choices=STARTS, default="seed",
-                   help="where rollouts start: seed (the SPEC reset, both blocks at one angle; default) or "
-                        "independent-angles (each block at its own angle; seeds > 50)")
+    c.add_argument("--starts", choices=STARTS, default="seed", help=STARTS_HELP)
     c.add_argument("--json", action="store_true", help="print the counts as JSON on stdout")
     c.set_defaults(func=_collect)
 

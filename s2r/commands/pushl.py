@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from policy.pushl.policy import EXPERTS
-from policy.pushl.task import STARTS
+from policy.pushl.task import STARTS, STARTS_HELP
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
 from s2r.core.errors import S2RError
@@ -51,10 +51,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--replan-every", type=at.positive_int(), default=None, metavar="K",
                    help="the demonstrator re-plans from the state every K steps "
                         "(default: the state expert's 4; the legacy planner keeps its memory)")
-    p.add_argument("--starts", choices=STARTS, default="seed",
-                   help="where each seed's episode starts: seed = the SPEC reset (both blocks at one angle; "
-                        "default), independent-angles = the same positions with each block at its own angle "
-                        "(seeds > 50)")
+    p.add_argument("--starts", choices=STARTS, default="seed", help=STARTS_HELP)
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=_demos)
 
