@@ -70,8 +70,8 @@ def collect_successes(checkpoint: str, seeds: list[int], max_steps: int = 500, w
     """(demonstration dicts of the successful episodes in seed order, one summary per episode).
     ``sampling``: :func:`policy.diffusion.config.with_sampling` keywords replacing the
     checkpoint's own (e.g. ``{"candidates": 8, "temperature": 1.0}`` for an EMA snapshot).
-    ``starts``: ``"seed"`` (the SPEC reset of each seed) or ``"independent-angles"``
-    (:func:`policy.pushl.task.independent_angles_state`: each block at its own angle)."""
+    ``starts``: one of :data:`policy.pushl.task.STARTS` (:func:`policy.pushl.task.start_state`
+    says where each starts)."""
     if starts not in STARTS:
         raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
     import numpy as np
