@@ -162,6 +162,7 @@ def test_near_goal_starts_put_both_blocks_by_the_goal_apart_and_unsolved():
         BLOCK_NAMES, NEAR_GOAL_HALF_WIDTH, _polygon, episode_start, evaluate_poses, near_goal_state,
     )
     from transforms.blocks import PUSHER_RADIUS, goal_rectangle_centre
+    from transforms.sim_mapping import wrap_angle
 
     c = goal_rectangle_centre()
     angle_gaps = []
@@ -175,8 +176,25 @@ def test_near_goal_starts_put_both_blocks_by_the_goal_apart_and_unsolved():
         assert not b0.intersects(b1)
         assert min(b0.distance(sg.Point(*s[6:])), b1.distance(sg.Point(*s[6:]))) > PUSHER_RADIUS + 2.0
         assert not evaluate_poses(poses)["success"]
-        angle_gaps.append(abs((poses[0, 2] - poses[1, 2] + np.pi) % (2 * np.pi) - np.pi))
+        angle_gaps.append(abs(wrap_angle(poses[0, 2] - poses[1, 2])))
     # each block at its own angle: the two angles differ (the SPEC reset gives one angle to both)
     assert np.median(angle_gaps) > 0.5
     with pytest.raises(ValueError, match="must be >= 0"):
         near_goal_state(-1)
+
+
+def test_the_committed_near_goal_demonstrations_start_where_their_seeds_say():
+    from pathlib import Path
+
+    from policy.pushl.demos import read_demos
+    from policy.pushl.task import near_goal_state
+
+    path = Path(__file__).resolve().parent.parent / "fixtures" / "demos" / "pushl_expert_near_11031_11166.hdf5"
+    demos, env_args = read_demos(path)
+    seeds = [d["seed"] for d in demos]
+    assert len(demos) == 120 and seeds == sorted(set(seeds)) and seeds[0] == 11031 and seeds[-1] == 11166
+    assert env_args["starts"] == "near-goal" and env_args["attempted"] == 136
+    for d in demos[:: 20]:
+        assert np.allclose(d["init_state"], near_goal_state(d["seed"]))
+        assert d["plan_start"][0] == 1 and len(d["plan_start"]) == len(d["actions"])
+    assert sum(len(d["actions"]) for d in demos) == 28989

@@ -179,8 +179,7 @@ def generate_demos(
     ``expert`` / ``replan_every``: the demonstrator (:func:`policy.pushl.policy.load_expert`).
     ``starts``: where each seed's episode starts (:data:`policy.pushl.task.STARTS`: the SPEC
     reset, the same positions with each block at its own angle, or both blocks by the goal);
-    recorded in the file's
-    attributes, and each demonstration keeps its ``init_state``.
+    recorded in the file's attributes, and each demonstration keeps its ``init_state``.
 
     The file is (re)written atomically every ``checkpoint_every`` new demonstrations,
     so an interrupted run leaves a valid, smaller file.
