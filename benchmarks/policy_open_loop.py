@@ -5,7 +5,10 @@ demonstration's own observations ``s_{t-T_s+1..t}`` (the first repeated at the s
 at run time), and its ``T_a`` actions are compared with the demonstration's actions
 ``a_t .. a_{t+T_a-1}`` (Euclidean error, sim units = mm by default). State variants also
 report the error of their predicted pusher positions ``s_{t+1..t+T_a}`` and of their
-predicted keypoints at ``t + T_a``.
+predicted keypoints at ``t + T_a``. A block-frame checkpoint plans in its own frame and is
+judged in the world frame (:meth:`DiffusionPolicyModel.plan_world`). One sampled plan per
+window by default (the fit); ``--candidates N`` judges the checkpoint's ranked pick of N
+plans (state variants), the closed loop's choice.
 
 Reference rows measured in the same run (no learning; they bound what an error means):
 ``hold`` (every action = the current pusher position: the "do nothing" controller) and
@@ -13,7 +16,8 @@ Reference rows measured in the same run (no learning; they bound what an error m
 policies are not given, a lower bound for a smooth expert).
 
     python benchmarks/policy_open_loop.py CKPT [CKPT ...] [--demos FILE] [--episodes N]
-        [--every 4] [--sampler ddim] [--num-steps 8] [--temperature 0.5] [--readout R] [--json]
+        [--every 4] [--sampler ddim] [--num-steps 8] [--temperature 0.5] [--readout R]
+        [--candidates 1] [--json]
 
 The default demonstrations are held out: ``fixtures/demos/pushl_expert_heldout_12.hdf5``
 (the expert's first 12 successes from seed 200000, 12 of 17 tried; made with
@@ -75,25 +79,31 @@ def reference_rows(states: np.ndarray, actions: np.ndarray, idx: np.ndarray, sta
 
 def evaluate_checkpoint(path: str, data: dict[str, Any], states: np.ndarray, actions: np.ndarray, obs: np.ndarray,
                         idx: np.ndarray, readout: str | None, sample_kw: dict[str, Any], batch: int = 256,
-                        seed: int = 0) -> dict[str, Any]:
+                        seed: int = 0, candidates: int = 1, episode_ends: np.ndarray | None = None) -> dict[str, Any]:
     """Plan from every window of ``obs`` with the loaded checkpoint ``data`` (read from
-    ``path``); errors against the demonstration (sim units)."""
+    ``path``), in the world frame whatever the checkpoint's frame; errors against the
+    demonstration (sim units). ``candidates`` = 1: one sampled plan per window (the fit);
+    n > 1 (state variants): the checkpoint's ranked pick of n, as the closed loop plans."""
     import torch
 
     from policy.diffusion.runtime import model_from_checkpoint
 
-    model, sn, an = model_from_checkpoint(data)
+    model, sn, an = model_from_checkpoint(data, diffusion={"candidates": candidates})
     cfg = model.cfg
     gen = torch.Generator().manual_seed(seed)
     acts, pushers, kps = [], [], []
+    first = cfg.T_s - 1
     t0 = time.perf_counter()
     with torch.inference_mode():
         for b in range(0, len(obs), batch):
-            out = model.plan(sn.normalize(torch.as_tensor(obs[b : b + batch])), gen, **sample_kw)
-            acts.append(model.readout_actions(out, sn, an, readout).numpy())
-            if cfg.uses_states:  # the same samples' predicted pusher and keypoints
-                st = sn.unnormalize(out["states"]).numpy()
-                first = cfg.T_s - 1
+            window = torch.as_tensor(obs[b : b + batch])
+            if candidates > 1:
+                acts.append(model.plan_actions(window, sn, an, gen, readout, **sample_kw).numpy())
+                continue
+            out = model.plan_world(window, sn, an, gen, readout, with_states=True, **sample_kw)
+            acts.append(out["actions"].numpy())
+            if "states" in out:  # the same samples' predicted pusher and keypoints
+                st = out["states"].numpy()
                 pushers.append(st[:, first + 1 : first + 1 + cfg.T_a, cfg.pusher_index : cfg.pusher_index + 2])
                 kps.append(st[:, first + cfg.T_a, : cfg.pusher_index])
     wall = time.perf_counter() - t0
@@ -109,10 +119,14 @@ def evaluate_checkpoint(path: str, data: dict[str, Any], states: np.ndarray, act
         "plan_s": wall,
     }
     if pushers:
-        p = np.concatenate(pushers)
-        row["pusher"] = _summary(np.linalg.norm(p - states[fut + 1][..., cfg.pusher_index : cfg.pusher_index + 2], axis=-1))
-        k = np.concatenate(kps).reshape(len(idx), -1, 2)
-        true_k = states[idx + T_a][:, : cfg.pusher_index].reshape(len(idx), -1, 2)
+        ends = np.asarray(episode_ends if episode_ends is not None else [len(states)])
+        own = idx + T_a < ends[np.searchsorted(ends, idx, side="right")]  # t + T_a inside t's episode
+        p = np.concatenate(pushers)[own]
+        f = fut[own]
+        row["state_windows"] = int(own.sum())
+        row["pusher"] = _summary(np.linalg.norm(p - states[f + 1][..., cfg.pusher_index : cfg.pusher_index + 2], axis=-1))
+        k = np.concatenate(kps)[own].reshape(int(own.sum()), -1, 2)
+        true_k = states[idx[own] + T_a][:, : cfg.pusher_index].reshape(int(own.sum()), -1, 2)
         row["keypoints_at_T_a_median"] = float(np.median(np.linalg.norm(k - true_k, axis=-1)))
     return row
 
@@ -136,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--num-steps", type=int, default=None)
     ap.add_argument("--temperature", type=float, default=None)
     ap.add_argument("--readout", choices=["inverse", "pusher", "action"], default=None)
+    ap.add_argument("--candidates", type=int, default=1,
+                    help="plans sampled per window: 1 (default) measures the fit; N > 1 compares the checkpoint's "
+                         "ranked pick of N (state variants), as the closed loop plans")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -143,16 +160,17 @@ def main(argv: list[str] | None = None) -> int:
         demos = load_demonstrations(args.demos)
         if args.every < 1:
             raise S2RError(f"--every must be >= 1, got {args.every}")
+        if args.candidates < 1:
+            raise S2RError(f"--candidates must be >= 1, got {args.candidates}")
         from policy.diffusion.checkpoint import load_checkpoint
         from policy.diffusion.config import policy_config_from_dict
 
         loaded = [load_checkpoint(c) for c in args.checkpoints]
         cfgs = [policy_config_from_dict(d["policy_config"]) for d in loaded]
         for c, cfg in zip(args.checkpoints, cfgs):
-            if cfg.frame != "world":
-                raise S2RError(f"checkpoint {c}: frame = {cfg.frame!r}; this script reads the plans in the world "
-                               "frame (judge a block-frame checkpoint with `s2r policy eval` or "
-                               "benchmarks/policy_handover.py)")
+            if args.candidates > 1 and not cfg.uses_states:
+                raise S2RError(f"checkpoint {c}: --candidates {args.candidates} needs a state variant "
+                               f"(ours, ours-no-inv) to rank by; {cfg.variant} plans actions only")
             if (cfg.T_s, cfg.T_a) != (cfgs[0].T_s, cfgs[0].T_a):
                 raise S2RError(f"checkpoint {c}: T_s = {cfg.T_s}, T_a = {cfg.T_a}; the first checkpoint has "
                                f"{cfgs[0].T_s}, {cfgs[0].T_a} (one run compares plans of one shape)")
@@ -166,11 +184,13 @@ def main(argv: list[str] | None = None) -> int:
         "demos": str(args.demos),
         "windows": int(len(idx)),
         "sample": {k: v for k, v in sample_kw.items() if v is not None},
+        "candidates": int(args.candidates),
         "references": reference_rows(demos.states, demos.actions, idx, starts_of, cfg0.T_a, cfg0.pusher_index),
         "policies": [],
     }
     for c, data in zip(args.checkpoints, loaded):
-        row = evaluate_checkpoint(c, data, demos.states, demos.actions, obs, idx, args.readout, sample_kw)
+        row = evaluate_checkpoint(c, data, demos.states, demos.actions, obs, idx, args.readout, sample_kw,
+                                  candidates=args.candidates, episode_ends=demos.episode_ends)
         result["policies"].append(row)
         if not args.json:
             print(f"  {c}: done in {row['plan_s']:.1f} s", file=sys.stderr)

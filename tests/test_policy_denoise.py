@@ -63,14 +63,10 @@ def test_refusals_are_one_line(ckpt, capsys):
     assert "--readout-noise -1: sigmas must be >= 0" in capsys.readouterr().err
 
 
-def test_a_block_frame_checkpoint_is_refused_by_the_world_frame_diagnostics(tmp_path, capsys):
-    import policy_open_loop
-
+def test_a_block_frame_checkpoint_is_refused_by_the_world_frame_diagnosis(tmp_path, capsys):
     ck = tiny_checkpoint(tmp_path, {**TINY, "frame": "block"})
     assert policy_denoise.main(["--checkpoint", str(ck), "--demos", str(DEMOS)]) == 2
     assert "frame = 'block'; this script noises the world-frame windows" in capsys.readouterr().err
-    assert policy_open_loop.main([str(ck), "--demos", str(DEMOS), "--episodes", "1"]) == 2
-    assert "frame = 'block'; this script reads the plans in the world frame" in capsys.readouterr().err
 
 
 def test_relative_states_are_measured_in_absolute_sim_units(tmp_path):

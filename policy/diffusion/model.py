@@ -113,10 +113,10 @@ class DiffusionPolicyModel(nn.Module):
                               "(policy.pushl.block_frame.window_to_frame) or plan through plan_actions")
         return torch.cat([cond, frame.to(cond.dtype)], dim=1)
 
-    def _known_mask(self, batch: int) -> torch.Tensor | None:
+    def _known_mask(self, batch: int, device: torch.device | str | None = None) -> torch.Tensor | None:
         if not self.cfg.uses_states:
             return None
-        m = torch.zeros(1, self.cfg.T_p, 1, dtype=torch.bool)
+        m = torch.zeros(1, self.cfg.T_p, 1, dtype=torch.bool, device=device)
         m[:, : self.cfg.T_s] = True
         return m
 
@@ -144,7 +144,7 @@ class DiffusionPolicyModel(nn.Module):
         x0 = self.to_diffused(states) if cfg.uses_states else actions
         cond = self._cond(obs, frame)
         terms = self.diffusion.training_losses(
-            lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0]), self.entry_weights,
+            lambda x, tt: self.unet(x, tt, cond), x0, t, noise, self._known_mask(x0.shape[0], x0.device), self.entry_weights,
             perturbation,
         )
         if self.inverse is not None:
@@ -230,26 +230,30 @@ class DiffusionPolicyModel(nn.Module):
         seq = self.diffusion.sample(fn, (B, cfg.T_p, cfg.action_dim), generator, None, None, sampler, num_steps, temperature)
         return {"action_seq": seq, "actions": seq[:, first : first + cfg.T_a]}
 
-    def plan_actions(
+    def plan_world(
         self,
         obs_raw: torch.Tensor,
         state_norm: Normalizer,
         action_norm: Normalizer,
         generator: torch.Generator | None = None,
         readout: str | None = None,
+        with_states: bool = False,
         **kw,
-    ) -> torch.Tensor:
-        """Raw observations (B, T_s, S) in sim units -> T_a raw actions (B, T_a, A), sim units
-        (world frame; a block-frame policy turns its observations into the frame of the
-        block nearest the pusher and its actions back). With ``diffusion.num_candidates`` =
-        n > 1 each observation's n sampled plans are ranked by :meth:`best_candidates`.
+    ) -> dict[str, torch.Tensor]:
+        """Raw observations (B, T_s, S) in sim units -> every sampled plan in the world frame,
+        sim units, before any ranking (a block-frame policy turns its observations into the
+        frame of the block nearest the pusher, and its plans back):
 
-        ``readout``: ``"inverse"`` (ours), ``"pusher"`` (predicted pusher positions; the
-        ours-no-inv read-out, also usable on an ``ours`` model) or ``"action"`` (dp);
-        None = the variant's own.
-        """
+        - ``actions`` (B', T_a, A): each plan's T_a actions;
+        - ``states`` (B', T_p, S): each plan's predicted states (state variants, when
+          ``with_states`` or ``diffusion.num_candidates`` > 1);
+        - ``per_obs``: how many plans each observation kept (adjacent rows): n =
+          ``diffusion.num_candidates``, or the cut's ``candidates_kept``; B' = B x ``per_obs``.
+
+        ``readout`` as :meth:`plan_actions`; ``kw`` go to :meth:`plan`."""
         readout = self._checked_readout(readout)
         n = self.cfg.diffusion.num_candidates
+        B = len(obs_raw)
         if n > 1:  # every observation n times, one batch: (B n, T_s, S)
             obs_raw = obs_raw.repeat_interleave(n, dim=0)
         if self.cfg.frame != "block":
@@ -271,9 +275,34 @@ class DiffusionPolicyModel(nn.Module):
         acts = self.readout_actions(out, state_norm, action_norm, readout)
         if self.cfg.frame == "block":
             acts = from_frame_points(acts.double(), pose[rows].double()).to(acts.dtype)
-        if n == 1:
-            return acts
-        return self.best_candidates(acts, world(out["states"], rows), len(rows) * n // len(obs_raw))
+        res = {"actions": acts, "per_obs": len(rows) // B}
+        if "states" in out and (with_states or n > 1):
+            res["states"] = world(out["states"], rows)
+        return res
+
+    def plan_actions(
+        self,
+        obs_raw: torch.Tensor,
+        state_norm: Normalizer,
+        action_norm: Normalizer,
+        generator: torch.Generator | None = None,
+        readout: str | None = None,
+        **kw,
+    ) -> torch.Tensor:
+        """Raw observations (B, T_s, S) in sim units -> T_a raw actions (B, T_a, A), sim units
+        (world frame; a block-frame policy turns its observations into the frame of the
+        block nearest the pusher and its actions back: :meth:`plan_world`). With
+        ``diffusion.num_candidates`` = n > 1 each observation's n sampled plans are ranked by
+        :meth:`best_candidates`.
+
+        ``readout``: ``"inverse"`` (ours), ``"pusher"`` (predicted pusher positions; the
+        ours-no-inv read-out, also usable on an ``ours`` model) or ``"action"`` (dp);
+        None = the variant's own.
+        """
+        out = self.plan_world(obs_raw, state_norm, action_norm, generator, readout, **kw)
+        if self.cfg.diffusion.num_candidates == 1:
+            return out["actions"]
+        return self.best_candidates(out["actions"], out["states"], out["per_obs"])
 
     def _ranker(self, world: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> Callable:
         """The ``rank`` of :meth:`plan`: normalised predicted states and their rows -> the goal

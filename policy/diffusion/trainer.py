@@ -9,6 +9,12 @@ steps; with ``eval_every`` a few closed-loop episodes are run and ``best.pt`` ke
 Resuming restores weights, optimiser, EMA, sampler history and the generator, so an
 interrupted run continues exactly; it refuses a different dataset (fingerprint).
 
+``device`` (:func:`resolve_device`: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"``) is where
+the network, its EMA and the optimiser live and the loss is computed. The batches, timesteps
+and noise are still drawn on the CPU from the run's one generator and then moved there, so a
+run draws the same batches and noise wherever it trains, and checkpoints hold CPU tensors
+(a run trained on a GPU resumes, exports and plans on a CPU).
+
 Collected windows (``extra_data``, :mod:`policy.diffusion.collected`) are drawn together
 with the demonstration windows, uniformly over all windows (``extra_fraction``: that share
 of each batch from the collected ones). Fine-tuning (``init``) starts
@@ -59,8 +65,51 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * warm * 0.5 * (1.0 + math.cos(math.pi * prog))
 
 
+def resolve_device(device: str | torch.device = "cpu", allow_meta: bool = False) -> torch.device:
+    """``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (the first GPU when torch sees one, else
+    the CPU) -> the :class:`torch.device` to train on. Raises :class:`ConfigError` naming the
+    device when it is not one of those or torch cannot use it. ``allow_meta``: also take torch's
+    shape-only ``meta`` device (the device-placement test; it computes no numbers)."""
+    name = str(device).strip()
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise ConfigError(f"device {device!r}: expected cpu, cuda, cuda:N or auto") from None
+    if dev.type not in ("cpu", "cuda") and not (allow_meta and dev.type == "meta"):
+        raise ConfigError(f"device {device!r}: expected cpu, cuda, cuda:N or auto")
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device {device!r}: torch {torch.__version__} sees no CUDA GPU here "
+                              "(torch.cuda.is_available() is False); use --device cpu, or install a CUDA build of torch")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) (0-based)")
+    return dev
+
+
+def _on_cpu(obj: Any) -> Any:
+    """``obj`` (nested dicts / lists / tuples of tensors, as state dicts are) with every tensor on the CPU."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _on_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_on_cpu(v) for v in obj)
+    return obj
+
+
+def device_label(device: torch.device) -> str:
+    """A device's name for the record: ``"cpu"``, or ``"cuda:0 (NVIDIA H100 80GB HBM3)"``."""
+    if device.type != "cuda":
+        return device.type
+    i = device.index if device.index is not None else torch.cuda.current_device()
+    return f"cuda:{i} ({torch.cuda.get_device_name(i)})"
+
+
 class Trainer:
-    """Holds the model, optimiser, EMA, samplers and generator of one run."""
+    """Holds the model, optimiser, EMA, samplers and generator of one run (``device``: where
+    the network trains, :func:`resolve_device`; the data and the generator stay on the CPU)."""
 
     def __init__(
         self,
@@ -70,7 +119,9 @@ class Trainer:
         out_dir: str | Path,
         normalizers: tuple[Normalizer, Normalizer] | None = None,
         extra: Sequence[CollectedWindows] = (),
+        device: str | torch.device = "cpu",
     ) -> None:
+        self.device = resolve_device(device, allow_meta=isinstance(device, torch.device))
         policy_cfg.validate()
         train_cfg.validate()
         if demos.states.shape[1] != policy_cfg.state_dim or demos.actions.shape[1] != policy_cfg.action_dim:
@@ -83,8 +134,6 @@ class Trainer:
         torch.manual_seed(train_cfg.seed)
         self.model = DiffusionPolicyModel(policy_cfg)
         self.ema = EMA(self.model, train_cfg.ema_max_decay, train_cfg.ema_power)
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay,
-                                     betas=tuple(train_cfg.adam_betas))
         dcfg = policy_cfg.diffusion
         self.tsampler = make_timestep_sampler(
             dcfg.timestep_sampler, self.model.diffusion.num_timesteps,
@@ -116,6 +165,11 @@ class Trainer:
         self.train_seconds = 0.0
         self.history: list[dict[str, Any]] = []
         self.best_score = -1.0
+        self.model.to(self.device)
+        self.ema.model.to(self.device)
+        # made after the move: a move may replace the parameter objects (the optimiser must hold these)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay,
+                                     betas=tuple(train_cfg.adam_betas))
 
     def _in_frame(self, S: torch.Tensor, A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """World windows (states (B, T_p, S), actions (B, T_p, A)) -> the same in the frame of
@@ -132,7 +186,11 @@ class Trainer:
         return self._in_frame(S, A)[:2] if self.pcfg.frame == "block" else (S, A)
 
     # ---- one step --------------------------------------------------------------------
-    def train_step(self) -> dict[str, float]:
+    def draw_batch(self) -> dict[str, torch.Tensor | None]:
+        """One batch as the loss takes it, drawn on the CPU from the run's generator (the
+        stream is the same on any device): normalised states and actions (in each window's
+        frame with ``frame = "block"``), ``valid`` steps, the frame features, timesteps and
+        their importance weights, the noise and the input-perturbation xi (None when off)."""
         cfg = self.tcfg
         which, S, A, V = self.windows.sample_indexed(cfg.batch_size, self.gen)
         self.sampled += np.bincount(self.windows.source_of(which.numpy()), minlength=len(self.sampled))
@@ -145,27 +203,41 @@ class Trainer:
         noise = torch.randn(x.shape, generator=self.gen)
         # input-perturbation xi: drawn only when on, so runs without it keep their random stream
         xi = torch.randn(x.shape, generator=self.gen) if self.pcfg.diffusion.input_perturbation > 0 else None
+        return {"states": Sn, "actions": An, "valid": V, "frame": frame, "t": t, "weights": w, "noise": noise, "xi": xi}
+
+    def optimise(self, batch: dict[str, torch.Tensor | None]) -> dict[str, torch.Tensor]:
+        """One optimiser and EMA step on ``batch`` (:meth:`draw_batch`), on the run's device;
+        returns the loss terms there (per sample, detached) and the batch's total loss, ``total``."""
+        dev = self.device
+        b = {k: (v.to(dev, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
         self.model.train()
-        terms = self.model.compute_losses(Sn, An, t, noise, V, xi, frame)
-        loss = self.model.total_loss(terms, w)
+        terms = self.model.compute_losses(b["states"], b["actions"], b["t"], b["noise"], b["valid"], b["xi"], b["frame"])
+        loss = self.model.total_loss(terms, b["weights"])
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
+        cfg = self.tcfg
         if cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
         for g in self.opt.param_groups:
             g["lr"] = lr_at(self.step, cfg)
         self.opt.step()
         self.ema.update(self.model)
-        self.tsampler.update(t, terms["loss"].detach())
+        return {**{k: v.detach() for k, v in terms.items()}, "total": loss.detach()}
+
+    def train_step(self) -> dict[str, float]:
+        batch = self.draw_batch()
+        terms = self.optimise(batch)
+        self.tsampler.update(batch["t"], terms["loss"].cpu())
         self.step += 1
+        w = batch["weights"]
         # mse / vb weighted by the importance weights: estimates of their uniform-t means
         out = {
-            "loss": float(loss.detach()),
-            "mse": float((terms["mse"].detach() * w).mean()),
-            "vb": float((terms["vb"].detach() * w).mean()),
+            "loss": float(terms["total"]),
+            "mse": float((terms["mse"].cpu() * w).mean()),
+            "vb": float((terms["vb"].cpu() * w).mean()),
         }
         if "inv" in terms:
-            out["inv"] = float(terms["inv"].detach().mean())
+            out["inv"] = float(terms["inv"].mean())
         return out
 
     # ---- checkpoints -----------------------------------------------------------------
@@ -174,8 +246,9 @@ class Trainer:
             "policy_config": to_dict(self.pcfg),
             "train_config": to_dict(self.tcfg),
             "normalizers": {"state": self.state_norm.state_dict(), "action": self.action_norm.state_dict()},
-            "ema": self.ema.state_dict(),
+            "ema": _on_cpu(self.ema.state_dict()),
             "step": self.step,
+            "device": device_label(self.device),
             "train_seconds": self.train_seconds,
             "dataset": {
                 "fingerprint": self.demos.fingerprint,
@@ -196,8 +269,8 @@ class Trainer:
         if not slim:
             ts = {k: torch.as_tensor(v) for k, v in self.tsampler.state_dict().items()}
             p.update(
-                model=self.model.state_dict(),
-                optimizer=self.opt.state_dict(),
+                model=_on_cpu(self.model.state_dict()),
+                optimizer=_on_cpu(self.opt.state_dict()),
                 timestep_sampler=ts,
                 rng=self.gen.get_state(),
             )
@@ -246,7 +319,11 @@ class Trainer:
     def ema_policy(self) -> Any:
         from policy.diffusion.runtime import DiffusionPolicy
 
-        return DiffusionPolicy(self.ema.model, self.state_norm, self.action_norm, num_threads=None)
+        import copy
+
+        # the closed loop plans on the CPU: a copy of the EMA network there when training elsewhere
+        net = self.ema.model if self.device.type == "cpu" else copy.deepcopy(self.ema.model).cpu()
+        return DiffusionPolicy(net, self.state_norm, self.action_norm, num_threads=None)
 
     def run(
         self,
@@ -374,6 +451,7 @@ def train(
     extra_data: Sequence[str | Path] = (),
     init: str | Path | None = None,
     extra_demos: Sequence[str | Path] = (),
+    device: str = "cpu",
 ) -> Trainer:
     """Train (or resume, or fine-tune) one variant on a demonstration file (plus collected
     windows ``extra_data``, and the windows of other demonstration files ``extra_demos``, drawn
@@ -391,7 +469,11 @@ def train(
     ``init``: fine-tune, a new run in ``out_dir`` from that checkpoint's weights, EMA,
     normalisers and configs (the network cannot change: only :data:`RESUMABLE_POLICY_KEYS`;
     every training setting may), fresh optimiser and schedule over ``steps``; any data.
+
+    ``device``: where the network trains (:func:`resolve_device`; checked before any data is
+    read); a resumed run may change it.
     """
+    dev = resolve_device(device)
     out_dir = Path(out_dir)
     if init is not None and resume:
         raise ConfigError("--init starts a new fine-tuning run and --resume continues OUT/last.pt: give one of them "
@@ -461,7 +543,7 @@ def train(
             Normalizer.from_state_dict(src["normalizers"]["state"]),
             Normalizer.from_state_dict(src["normalizers"]["action"]),
         )
-    trainer = Trainer(demos, pcfg, tcfg, out_dir, norms, extras)
+    trainer = Trainer(demos, pcfg, tcfg, out_dir, norms, extras, device=dev)
     if ckpt is not None:
         trainer.load_state(ckpt)
     elif init_ckpt is not None:

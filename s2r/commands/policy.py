@@ -41,6 +41,10 @@ def register(subparsers: Any) -> None:
                         "(fresh optimiser and schedule over --steps; the network cannot change)")
     p.add_argument("--lr", type=at.positive_float(), default=None, help="peak learning rate (default 1e-3)")
     p.add_argument("--threads", type=at.positive_int(), default=None, help="torch threads (default 1)")
+    p.add_argument("--device", default="cpu", metavar="DEVICE",
+                   help="where the network trains: cpu (default), cuda, cuda:N, or auto (the GPU when torch sees "
+                        "one); batches and noise are drawn on the CPU either way, and checkpoints hold CPU tensors, "
+                        "so a GPU run resumes and plans on a CPU; may change on --resume")
     p.add_argument("--checkpoint-every", type=at.positive_int(), default=None,
                    help="write last.pt every N steps (default 1000)")
     p.add_argument("--eval-every", type=at.nonneg_int(), default=None, help="closed-loop check every N steps (default off)")
@@ -268,9 +272,11 @@ def _train(args: argparse.Namespace) -> int:
             t_over[key] = getattr(args, key)
     tr = train(args.data, args.variant, args.out, steps=args.steps, batch_size=args.batch, resume=args.resume,
                policy_overrides=p_over, train_overrides=t_over, max_minutes=args.minutes,
-               extra_data=args.extra_data, init=args.init, extra_demos=args.extra_demos)
-    print(f"trained {args.variant}: {tr.step} steps, {tr.train_seconds / 60:.1f} min; checkpoint {tr.out_dir / 'last.pt'}",
-          file=sys.stderr)
+               extra_data=args.extra_data, init=args.init, extra_demos=args.extra_demos, device=args.device)
+    from policy.diffusion.trainer import device_label
+
+    print(f"trained {args.variant} on {device_label(tr.device)}: {tr.step} steps, {tr.train_seconds / 60:.1f} min; "
+          f"checkpoint {tr.out_dir / 'last.pt'}", file=sys.stderr)
     return 0
 
 
