@@ -18,7 +18,8 @@
 # --platform manylinux2014_x86_64 -d .whl shapely==2.2.0; .whl/ ignored in .git/info/exclude),
 # and carry .whl and the training file (runs/dev30/r5_cap340.hdf5, 35 MB; docs: benchmarks/policy.md).
 #   run: bash scripts/device_capacity.sh   (OUT is set there; DEVICE=cuda by default; one device
-#   command runs at most 10 minutes: MINUTES=5 leaves room for loading, the probe and the judging)
+#   command runs at most 10 minutes: MINUTES=6 leaves room for loading, the probe and the judging;
+#   a CPU rehearsal with the real data and the reference-size network spent 45 s on those)
 # Here, a CPU check of the whole path on tiny settings (tests/test_device_capacity.py):
 #   PY=.venv/bin/python DEVICE=cpu DIMS=8,16 BATCH=8 PROBE_MINUTES=0.02 MINUTES=0.05 DATA=... OUT=/tmp/x bash scripts/device_capacity.sh
 set -euo pipefail
@@ -29,7 +30,7 @@ DATA=${DATA:-runs/dev30/r5_cap340.hdf5}
 DIMS=${DIMS:-256,512,1024}
 BATCH=${BATCH:-256}
 LR=${LR:-1e-4}
-MINUTES=${MINUTES:-5}
+MINUTES=${MINUTES:-6}
 PROBE_MINUTES=${PROBE_MINUTES:-0.5}
 THREADS=${THREADS:-8}
 EPISODES=${EPISODES:-}
