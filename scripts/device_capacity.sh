@@ -16,7 +16,8 @@
 # fixtures puts them back), put a shapely wheel for CPython 3.12 in .whl/ (the image lacks it;
 # pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp
 # --platform manylinux2014_x86_64 -d .whl shapely==2.2.0; .whl/ ignored in .git/info/exclude),
-# and carry .whl and the training file (runs/dev30/r5_cap340.hdf5, 35 MB; docs: benchmarks/policy.md).
+# and carry .whl and the training file (runs/dev30/r5_cap340.hdf5, 35 MB; rebuilt from the fixtures
+# by the merge_demo_files calls of benchmarks/policy.md).
 #   run: bash scripts/device_capacity.sh   (OUT is set there; DEVICE=cuda by default; one device
 #   command runs at most 10 minutes: MINUTES=6 leaves room for loading, the probe and the judging;
 #   a CPU rehearsal with the real data and the reference-size network spent 45 s on those)
