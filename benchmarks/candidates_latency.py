@@ -4,7 +4,7 @@ the baseline) in the same run.
 
     python benchmarks/candidates_latency.py [--checkpoint fixtures/policy/ours.pt]
         [--candidates 1,8,16,8/4] [--cut-after S] [--inference-steps 8,4] [--samplers ddim,dpmpp2m]
-        [--threads 1,2] [--calls 200] [--temperature T] [--json]
+        [--threads 1,2] [--precisions fp32,bf16] [--calls 200] [--temperature T] [--json]
 
 Every N plans from the same observation windows, interleaved (each window planned by every
 N in turn): the first ``--calls`` planning windows (T_s observations each) of the held-out
@@ -15,7 +15,9 @@ well (default: the checkpoint's own only), ``--samplers`` with each listed sampl
 the checkpoint's), and ``--threads`` at each listed torch thread count
 (default 1, the closed loop's; the count is set before every call, so the rows stay
 interleaved); the baseline is the first row, one plan at the first step count, sampler and
-thread count. ``N/K`` samples N plans and cuts them to the K nearest the goal after ``--cut-after``
+thread count. ``--precisions`` times every row at each listed U-Net precision as well
+(:attr:`policy.diffusion.config.DiffusionConfig.precision`; default: the checkpoint's).
+``N/K`` samples N plans and cuts them to the K nearest the goal after ``--cut-after``
 denoising steps (:attr:`policy.diffusion.config.DiffusionConfig.candidates_kept`; default: the
 checkpoint's step); a plain N denoises all N to the end. Prints the median and p95 per row;
 the issue's budget is 50 ms per planning call.
@@ -101,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                          "(default: the checkpoint's)")
     ap.add_argument("--threads", default="1",
                     help="comma list of torch thread counts, each timed with every N and step count (default 1)")
+    ap.add_argument("--precisions", default=None,
+                    help="comma list of U-Net precisions (fp32, bf16), each timed with every row (default: the checkpoint's)")
     ap.add_argument("--calls", type=int, default=200, help="planning calls per N (default 200)")
     ap.add_argument("--temperature", type=float, default=None, help="sampling temperature (default: the checkpoint's)")
     ap.add_argument("--json", action="store_true")
@@ -114,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
             what = "N or N/K with 1 <= K <= N" if flag == "--candidates" else "integers >= 1"
             print(f"candidates_latency: error: {flag} {value!r}: expected a comma list of {what}", file=sys.stderr)
             return 2
-    from policy.diffusion.config import SAMPLERS
+    from policy.diffusion.config import PRECISIONS, SAMPLERS
 
     samplers: list[str | None] = [None]
     if args.samplers is not None:
@@ -122,6 +126,13 @@ def main(argv: list[str] | None = None) -> int:
         if not samplers or any(x not in SAMPLERS for x in samplers):
             print(f"candidates_latency: error: --samplers {args.samplers!r}: expected a comma list of "
                   f"{', '.join(SAMPLERS)}", file=sys.stderr)
+            return 2
+    precisions: list[str | None] = [None]
+    if args.precisions is not None:
+        precisions = [x.strip() for x in args.precisions.split(",") if x.strip()]
+        if not precisions or any(x not in PRECISIONS for x in precisions):
+            print(f"candidates_latency: error: --precisions {args.precisions!r}: expected a comma list of "
+                  f"{', '.join(PRECISIONS)}", file=sys.stderr)
             return 2
     if args.cut_after is not None and args.cut_after < 1:
         print(f"candidates_latency: error: --cut-after {args.cut_after}: expected an integer >= 1", file=sys.stderr)
@@ -138,18 +149,20 @@ def main(argv: list[str] | None = None) -> int:
     from policy.diffusion.runtime import load_policy_from_checkpoint
     from s2r.core.errors import S2RError
 
-    policies, combos = [], [(n, k, t, smp) for t in threads for smp in samplers for k in steps for n in ns]
-    for (n, kept), k, _, smp in combos:
+    policies, combos = [], [(n, k, t, smp, prc) for prc in precisions for t in threads for smp in samplers
+                            for k in steps for n in ns]
+    for (n, kept), k, _, smp, prc in combos:
         sampling = {"candidates": n, "kept": kept, **({} if args.temperature is None else {"temperature": args.temperature}),
                     **({} if k is None else {"num_steps": k}), **({} if smp is None else {"sampler": smp}),
-                    **({} if args.cut_after is None else {"cut_after": args.cut_after})}
+                    **({} if args.cut_after is None else {"cut_after": args.cut_after}),
+                    **({} if prc is None else {"precision": prc})}
         try:
             policies.append(load_policy_from_checkpoint(args.checkpoint, diffusion=sampling))
         except S2RError as exc:
             print(f"candidates_latency: error: {args.checkpoint}: {exc}", file=sys.stderr)
             return 2
     windows = planning_windows(args.demos, policies[0].cfg.T_s, args.calls)
-    for (_, _, t, _), pol in zip(combos, policies):  # warm-up
+    for (_, _, t, _, _), pol in zip(combos, policies):  # warm-up
         torch.set_num_threads(t)
         for w in windows[:5]:
             pol.plan(w)
@@ -163,22 +176,23 @@ def main(argv: list[str] | None = None) -> int:
     rows = [{"candidates": n, "kept": pol.cfg.diffusion.kept_candidates,
              "cut_after": pol.cfg.diffusion.cut_after_steps if pol.cfg.diffusion.kept_candidates < n else None,
              "inference_steps": pol.cfg.diffusion.num_inference_steps, "sampler": pol.cfg.diffusion.sampler,
-             "threads": t, "calls": len(m),
+             "threads": t, "precision": pol.cfg.diffusion.precision, "calls": len(m),
              "ms_median": float(np.median(m)), "ms_p95": float(np.percentile(m, 95)),
-             "x_baseline": float(np.median(m) / np.median(ms[0]))} for ((n, _), _, t, _), pol, m in zip(combos, policies, ms)]
+             "x_baseline": float(np.median(m) / np.median(ms[0]))} for ((n, _), _, t, _, _), pol, m in zip(combos, policies, ms)]
     out = {"checkpoint": str(args.checkpoint), "machine": platform.processor() or platform.machine(),
            "budget_ms": BUDGET_MS, "rows": rows}
     if args.json:
         print(json.dumps(out, indent=1))
     else:
         print(f"{args.checkpoint}: ms per planning call (budget {BUDGET_MS:g} ms)")
-        print("| candidates | denoised to the end | sampler | steps | torch threads | median | p95 | median / first row |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| candidates | denoised to the end | sampler | steps | torch threads | precision | median | p95 | "
+              "median / first row |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for i, r in enumerate(rows):
             tag = " (baseline)" if i == 0 else ""
             cut = "all" if r["cut_after"] is None else f"{r['kept']} after {r['cut_after']} steps"
             print(f"| {r['candidates']}{tag} | {cut} | {r['sampler']} | {r['inference_steps']} | {r['threads']} | "
-                  f"{r['ms_median']:.1f} | "
+                  f"{r['precision']} | {r['ms_median']:.1f} | "
                   f"{r['ms_p95']:.1f} | {r['x_baseline']:.2f} |")
     return 0
 

@@ -43,6 +43,15 @@ def test_it_times_every_row_with_every_listed_sampler(capsys):
     assert [(r["sampler"], r["inference_steps"]) for r in rows] == [("ddim", 6), ("dpmpp2m", 6)]
 
 
+def test_it_times_every_row_at_every_listed_precision(capsys):
+    from policy.diffusion.precision import native_bf16
+
+    assert cl.main(["--candidates", "1,2", "--precisions", "fp32,bf16", "--calls", "2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    bf16 = "bf16" if native_bf16() else "fp32"  # planned in fp32 where the CPU lacks bfloat16
+    assert [(r["candidates"], r["precision"]) for r in rows] == [(1, "fp32"), (2, "fp32"), (1, bf16), (2, bf16)]
+
+
 def test_an_n_over_k_row_cuts_the_candidates(capsys):
     assert cl.main(["--candidates", "1,4,4/2", "--cut-after", "3", "--calls", "2", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)["rows"]
@@ -56,6 +65,7 @@ def test_bad_arguments_and_an_action_policy_are_one_line_errors(capsys):
                  ["--cut-after", "0"],
                  ["--inference-steps", "0"], ["--inference-steps", "4,x"],
                  ["--threads", "0"], ["--threads", "two"], ["--samplers", "heun"], ["--samplers", ","],
+                 ["--precisions", "fp16"], ["--precisions", ""],
                  ["--checkpoint", "nope.pt"]):
         assert cl.main(argv) == 2
         err = capsys.readouterr().err

@@ -331,7 +331,7 @@ def test_eval_sampler_override_cli(run_dir, capsys):
     assert main(args + ["--sampler", "ddim", "--eta", "0.5", "--inference-steps", "3", "--temperature", "1"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["sampling"] == {"sampler": "ddim", "inference_steps": 3, "temperature": 1.0, "eta": 0.5, "candidates": 1,
-                               "candidates_kept": 1, "cut_after": 4}
+                               "candidates_kept": 1, "cut_after": 4, "precision": "fp32"}
     assert main(args + ["--sampler", "ddpm", "--denoise-steps", "5"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["sampling"]["sampler"] == "ddpm" and res["sampling"]["inference_steps"] == 5
@@ -341,6 +341,10 @@ def test_eval_sampler_override_cli(run_dir, capsys):
     assert "ddim sampler only" in capsys.readouterr().err
     assert main(args + ["--candidates", "3"]) == 0  # best-of-3 plans on an ours checkpoint
     assert json.loads(capsys.readouterr().out)["sampling"]["candidates"] == 3
+    from policy.diffusion.precision import native_bf16
+
+    assert main(args + ["--precision", "bf16"]) == 0  # fp32 where the CPU lacks native bfloat16
+    assert json.loads(capsys.readouterr().out)["sampling"]["precision"] == ("bf16" if native_bf16() else "fp32")
     for bad in ("0", "257", "two"):
         assert main(args + ["--candidates", bad]) == 2  # the flag and its range named, no traceback
         assert "--candidates must be" in capsys.readouterr().err
@@ -507,3 +511,12 @@ def test_select_refuses_test_seeds_and_empty_runs(tmp_path, run_dir):
         selection.list_snapshots(tmp_path / "nope")
     assert main(["policy", "select", "--run", str(run_dir), "--seeds", "1000", "--out",
                  str(run_dir / "ema_0000002.pt")]) == 2
+
+
+def test_export_writes_the_precision_into_the_checkpoint(run_dir, tmp_path, capsys):
+    out = tmp_path / "bf16.pt"
+    assert main(["policy", "export", "--checkpoint", str(run_dir / "last.pt"), "--out", str(out),
+                 "--precision", "bf16"]) == 0
+    assert "precision=bf16" in capsys.readouterr().err
+    assert policy_config_from_dict(load_checkpoint(out)["policy_config"]).diffusion.precision == "bf16"
+    assert policy_config_from_dict(load_checkpoint(run_dir / "last.pt")["policy_config"]).diffusion.precision == "fp32"

@@ -128,6 +128,11 @@ class DiffusionConfig:
         cut_after_steps: the denoising steps run on all candidates before the cut
             (``candidates_kept``); in [1, ``num_inference_steps`` - 1] to have an effect (a
             cut at or after the last step is no cut).
+        precision: the U-Net's arithmetic at inference, ``"fp32"`` (as trained) or
+            ``"bf16"`` (CPU bfloat16 autocast; faster on a CPU with native bfloat16, about
+            0.6% off fp32's output; :mod:`policy.diffusion.precision`). Inference only;
+            :class:`policy.diffusion.runtime.DiffusionPolicy` plans in fp32 on a CPU without
+            native bfloat16.
     """
 
     num_train_timesteps: int = 100
@@ -147,6 +152,7 @@ class DiffusionConfig:
     num_candidates: int = 1
     candidates_kept: int = 0
     cut_after_steps: int = 4
+    precision: str = "fp32"
 
     @property
     def kept_candidates(self) -> int:
@@ -169,7 +175,7 @@ class DiffusionConfig:
 
         for name, allowed in (("beta_schedule", ("cosine", "linear")), ("prediction_type", PREDICTION_TYPES),
                               ("timestep_sampler", TIMESTEP_SAMPLERS), ("sampler", SAMPLERS),
-                              ("t0_term", T0_TERMS)):
+                              ("t0_term", T0_TERMS), ("precision", PRECISIONS)):
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"diffusion.{name} = {getattr(self, name)!r}: expected one of {', '.join(allowed)}")
         for name in ("num_train_timesteps", "num_inference_steps"):
@@ -204,6 +210,8 @@ TIMESTEP_SAMPLERS: tuple[str, ...] = ("loss-aware", "uniform", "inference-steps"
 PREDICTION_TYPES: tuple[str, ...] = ("epsilon", "sample", "v")
 #: inference samplers of :meth:`policy.diffusion.gaussian_diffusion.GaussianDiffusion.sample`
 SAMPLERS: tuple[str, ...] = ("ddim", "ddpm", "dpmpp2m")
+#: inference arithmetic of the U-Net (``DiffusionConfig.precision``; :mod:`policy.diffusion.precision`)
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
 #: decoder likelihoods of the t = 0 variational term
 T0_TERMS: tuple[str, ...] = ("gaussian", "discretized")
 #: which demonstration windows are trained on (``TrainConfig.windows``): every start, or
@@ -220,6 +228,7 @@ def with_sampling(
     candidates: int | None = None,
     kept: int | None = None,
     cut_after: int | None = None,
+    precision: str | None = None,
 ) -> DiffusionConfig:
     """``cfg`` with the inference settings replaced where given (None keeps the config's);
     the training settings are untouched, so any checkpoint can be sampled differently
@@ -236,6 +245,8 @@ def with_sampling(
         kept: candidates denoised to the end (0 = all; see
             :attr:`DiffusionConfig.candidates_kept`).
         cut_after: denoising steps before the cut (>= 1).
+        precision: the U-Net's inference arithmetic, ``"fp32"`` or ``"bf16"``
+            (:attr:`DiffusionConfig.precision`).
 
     Raises:
         ConfigError: a value out of range, or ``eta`` for the ddpm sampler.
@@ -257,6 +268,8 @@ def with_sampling(
         over["candidates_kept"] = kept
     if cut_after is not None:
         over["cut_after_steps"] = cut_after
+    if precision is not None:
+        over["precision"] = precision
     out = dataclasses.replace(cfg, **over)
     out.validate()
     if eta is not None and eta > 0 and out.sampler != "ddim":

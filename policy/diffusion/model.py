@@ -24,6 +24,7 @@ from policy.diffusion.config import PolicyConfig
 from policy.diffusion.gaussian_diffusion import GaussianDiffusion
 from policy.diffusion.inverse_dynamics import InverseDynamicsMLP
 from policy.diffusion.normalizer import Normalizer
+from policy.diffusion.precision import at_precision
 from policy.diffusion.unet1d import ConditionalUNet1D
 
 
@@ -181,7 +182,8 @@ class DiffusionPolicyModel(nn.Module):
         raw prediction ``states`` (B', T_p, S) or ``action_seq`` (B', T_p, A); B' = B but
         with a cut (below), whose kept rows of the batch are then ``rows`` (B',).
 
-        ``net``: a stand-in for ``self.unet`` with the same call signature (a traced copy).
+        ``net``: a stand-in for ``self.unet`` with the same call signature (a traced copy,
+        already at ``diffusion.precision``); None runs ``self.unet`` at that precision.
         ``frame``: the frame features (B, 5) of a block-frame policy, whose observations
         are then in that frame (:meth:`plan_actions` does both).
         ``rank``: (normalised predicted states (b, T_p, S), their rows of the batch (b,))
@@ -192,7 +194,7 @@ class DiffusionPolicyModel(nn.Module):
         cfg = self.cfg
         B = obs.shape[0]
         cond = self._cond(obs, frame)
-        unet = net or self.unet
+        unet = net if net is not None else at_precision(self.unet, cfg.diffusion.precision)
         live = {"cond": cond, "rows": torch.arange(B)}  # narrowed by the cut
         if cond is None:
             fn = lambda x, tt: unet(x, tt)  # noqa: E731

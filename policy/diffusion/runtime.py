@@ -8,6 +8,7 @@ units. Inference runs the EMA weights.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 import warnings
 from collections import deque
@@ -21,6 +22,7 @@ from policy.diffusion.checkpoint import load_checkpoint
 from policy.diffusion.config import PolicyConfig, policy_config_from_dict, with_sampling
 from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
+from policy.diffusion.precision import at_precision, native_bf16
 from s2r.core.errors import ConfigError
 
 
@@ -70,6 +72,12 @@ class DiffusionPolicy:
             except ConfigError as exc:
                 raise ConfigError(f"action steps {action_steps}: {exc}") from None
             model.cfg = cfg
+        if model.cfg.diffusion.precision != "fp32" and not native_bf16():
+            print(f"{self.__class__.__name__}: diffusion.precision {model.cfg.diffusion.precision}: this CPU has no "
+                  "native bfloat16 (AVX512-BF16 or AMX), where it runs slower than fp32: planning in fp32",
+                  file=sys.stderr)
+            model.cfg = dataclasses.replace(model.cfg, diffusion=dataclasses.replace(model.cfg.diffusion,
+                                                                                     precision="fp32"))
         self.model = model.eval()
         self.trace = trace
         self._net: Any = None
@@ -149,15 +157,16 @@ class DiffusionPolicy:
 def traced_unet(cfg: PolicyConfig, net: torch.nn.Module) -> Any:
     """The TorchScript-traced, frozen copy of ``net`` (the U-Net of a model with config ``cfg``,
     or a module with its call signature: noisy sequence (B, T_p, C), step (B,)[, condition
-    (B, cond_dim)]) that :class:`DiffusionPolicy` plans with: traced at batch 1, callable at any
-    batch, the same numbers with ~2-3x less Python overhead at batch 1 on CPU. Runs it three
-    times first (the TorchScript executor optimises during its first runs)."""
+    (B, cond_dim)]) that :class:`DiffusionPolicy` plans with, at the config's
+    ``diffusion.precision`` (:func:`policy.diffusion.precision.at_precision`): traced at batch 1,
+    callable at any batch, the same numbers with ~2-3x less Python overhead at batch 1 on CPU.
+    Runs it three times first (the TorchScript executor optimises during its first runs)."""
     ex = [torch.zeros(1, cfg.T_p, cfg.state_dim if cfg.uses_states else cfg.action_dim), torch.zeros(1, dtype=torch.long)]
     if cfg.obs_global_cond:
         ex.append(torch.zeros(1, cfg.cond_dim))
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # TorchScript deprecation / tracer notes
-        traced = torch.jit.freeze(torch.jit.trace(net.eval(), tuple(ex)))
+        traced = torch.jit.freeze(torch.jit.trace(at_precision(net.eval(), cfg.diffusion.precision).eval(), tuple(ex)))
         for _ in range(3):
             traced(*ex)
     return traced

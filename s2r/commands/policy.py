@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from policy.diffusion.config import MAX_CANDIDATES, PREDICTION_TYPES, SAMPLERS, T0_TERMS, TIMESTEP_SAMPLERS, WINDOW_SETS
+from policy.diffusion.config import MAX_CANDIDATES, PRECISIONS, PREDICTION_TYPES, SAMPLERS, T0_TERMS, TIMESTEP_SAMPLERS, WINDOW_SETS
 from policy.pushl.policy import EXPERTS
 from policy.pushl.task import STARTS, STARTS_HELP
 from s2r import argtypes as at
@@ -219,12 +219,17 @@ def _add_sampling_args(p: argparse.ArgumentParser, scope: str) -> None:
                                      f"(0 = all, the default); {scope}")
     p.add_argument("--cut-after", type=at.positive_int(), default=None, metavar="S",
                    help=f"denoising steps run on all candidates before the --candidates-kept cut (default 4); {scope}")
+    p.add_argument("--precision", choices=list(PRECISIONS), default=None,
+                   help="the U-Net's arithmetic at inference: fp32 (as trained) or bf16 (CPU bfloat16 autocast: "
+                        "faster on a CPU with native bfloat16, about 0.6%% off fp32's output; fp32 where the CPU "
+                        f"lacks it); {scope}")
 
 
 def _sampling(args: argparse.Namespace) -> dict[str, Any]:
     """The given sampling flags as :func:`policy.diffusion.config.with_sampling` keywords."""
     kw = {"sampler": args.sampler, "num_steps": args.inference_steps, "temperature": args.temperature,
-          "eta": args.eta, "candidates": args.candidates, "kept": args.candidates_kept, "cut_after": args.cut_after}
+          "eta": args.eta, "candidates": args.candidates, "kept": args.candidates_kept, "cut_after": args.cut_after,
+          "precision": args.precision}
     return {k: v for k, v in kw.items() if v is not None}
 
 
@@ -262,7 +267,7 @@ def _train(args: argparse.Namespace) -> int:
                       ("sampler", "sampler"),
                       ("num_inference_steps", "inference_steps"), ("init_noise_temperature", "temperature"),
                       ("ddim_eta", "eta"), ("num_candidates", "candidates"), ("candidates_kept", "candidates_kept"),
-                      ("cut_after_steps", "cut_after")):
+                      ("cut_after_steps", "cut_after"), ("precision", "precision")):
         if getattr(args, attr) is not None:
             p_over[f"diffusion.{key}"] = getattr(args, attr)
     if args.eta and (args.sampler or "ddim") != "ddim":
@@ -302,7 +307,7 @@ def _eval(args: argparse.Namespace) -> int:
     d = pol.cfg.diffusion
     res["sampling"] = {"sampler": d.sampler, "inference_steps": d.num_inference_steps,
                        "temperature": d.init_noise_temperature, "eta": d.ddim_eta, "candidates": d.num_candidates,
-                       "candidates_kept": d.kept_candidates, "cut_after": d.cut_after_steps}
+                       "candidates_kept": d.kept_candidates, "cut_after": d.cut_after_steps, "precision": d.precision}
     if args.json:
         print_json(res)
     else:
