@@ -65,6 +65,15 @@ def positive_ints(text: str) -> list[int] | None:
     return values if values and min(values) >= 1 else None
 
 
+def _choices(text: str | None, allowed: tuple[str, ...]) -> list[str | None] | None:
+    """A comma list of names from ``allowed`` (None: ``[None]``, the checkpoint's own); None if
+    it is empty or names anything else."""
+    if text is None:
+        return [None]
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    return names if names and all(x in allowed for x in names) else None
+
+
 def _candidate_specs(text: str) -> list[tuple[int, int]] | None:
     """A comma list of N or N/K ("1,8,8/4" -> [(1, 0), (8, 0), (8, 4)]: N plans sampled, K
     denoised to the end, 0 = all), 1 <= K <= N; None if it is empty or holds anything else."""
@@ -120,20 +129,14 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     from policy.diffusion.config import PRECISIONS, SAMPLERS
 
-    samplers: list[str | None] = [None]
-    if args.samplers is not None:
-        samplers = [x.strip() for x in args.samplers.split(",") if x.strip()]
-        if not samplers or any(x not in SAMPLERS for x in samplers):
-            print(f"candidates_latency: error: --samplers {args.samplers!r}: expected a comma list of "
-                  f"{', '.join(SAMPLERS)}", file=sys.stderr)
+    samplers, precisions = _choices(args.samplers, SAMPLERS), _choices(args.precisions, PRECISIONS)
+    for flag, value, parsed, allowed in (("--samplers", args.samplers, samplers, SAMPLERS),
+                                         ("--precisions", args.precisions, precisions, PRECISIONS)):
+        if parsed is None:
+            print(f"candidates_latency: error: {flag} {value!r}: expected a comma list of {', '.join(allowed)}",
+                  file=sys.stderr)
             return 2
-    precisions: list[str | None] = [None]
-    if args.precisions is not None:
-        precisions = [x.strip() for x in args.precisions.split(",") if x.strip()]
-        if not precisions or any(x not in PRECISIONS for x in precisions):
-            print(f"candidates_latency: error: --precisions {args.precisions!r}: expected a comma list of "
-                  f"{', '.join(PRECISIONS)}", file=sys.stderr)
-            return 2
+    assert samplers is not None and precisions is not None
     if args.cut_after is not None and args.cut_after < 1:
         print(f"candidates_latency: error: --cut-after {args.cut_after}: expected an integer >= 1", file=sys.stderr)
         return 2
