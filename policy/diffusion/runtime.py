@@ -166,7 +166,7 @@ def traced_unet(cfg: PolicyConfig, net: torch.nn.Module) -> Any:
         ex.append(torch.zeros(1, cfg.cond_dim))
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # TorchScript deprecation / tracer notes
-        traced = torch.jit.freeze(torch.jit.trace(at_precision(net.eval(), cfg.diffusion.precision).eval(), tuple(ex)))
+        traced = torch.jit.freeze(torch.jit.trace(at_precision(net.eval(), cfg.diffusion.precision), tuple(ex)))
         for _ in range(3):
             traced(*ex)
     return traced
