@@ -22,6 +22,7 @@ from calib.extrinsics import ExtrinsicsConfig, ExtrinsicsResult, calibrate_extri
 from calib.geometry import project_points
 from calib.handeye import HandEyeConfig, HandEyeResult, calibrate_robot_base
 from calib.intrinsics import IntrinsicsConfig, IntrinsicsResult, calibrate_intrinsics
+from s2r.core import interrupts
 from s2r.core.errors import S2RError
 from transforms.rig import CameraModel, Rig
 from transforms.rigid import apply, invert
@@ -62,6 +63,7 @@ def detect_capture(capture: Capture, spec: BoardSpec, progress: bool = True
     for cam in capture.cameras:
         lst: list[Detection | None] = []
         for p in capture.images[cam]:
+            interrupts.check()
             if p is None:
                 lst.append(None)
                 continue

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perception.config import PerceptionConfig
+from s2r.core import interrupts
 from s2r.core.errors import ConfigError, S2RError
 from transforms.rig import Rig, WorkspaceBox, load_rig
 from transforms.sim_mapping import wrap_angle
@@ -178,6 +179,7 @@ def estimate_recording(
                 viz = RerunLogger(rrd, rig)
             with PosesWriter(out_p, cfg.blocks, attrs) as w:
                 for i in bar:
+                    interrupts.check()
                     try:
                         fr = reader.frame(i, cams)
                     except (OSError, KeyError, ValueError) as exc:

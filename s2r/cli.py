@@ -15,12 +15,12 @@ import importlib
 import os
 import pkgutil
 import re
-import signal
 import sys
 from typing import NoReturn, Sequence
 
 from s2r import __version__
 from s2r.argtypes import NUMBER_TOKEN
+from s2r.core import interrupts
 from s2r.core.errors import S2RError
 
 #: Order of the groups in ``s2r --help``; modules not listed come after, alphabetically.
@@ -63,19 +63,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _Interrupts:
-    """SIGINT handler: the first Ctrl-C raises KeyboardInterrupt (clean-up code runs in the
-    ``finally`` blocks); further ones are ignored so that the clean-up is not cut short."""
-
-    def __init__(self) -> None:
-        self.count = 0
-
-    def __call__(self, signum, frame) -> None:
-        self.count += 1
-        if self.count == 1:
-            raise KeyboardInterrupt
-
-
 def _interrupted(real_process: bool) -> int:
     print("s2r: interrupted", file=sys.stderr)
     if real_process:
@@ -92,12 +79,7 @@ def _interrupted(real_process: bool) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     real_process = argv is None
-    handler = _Interrupts()
-    old = None
-    try:
-        old = signal.signal(signal.SIGINT, handler)
-    except ValueError:  # not the main thread
-        pass
+    handler, old = interrupts.install()
     try:
         try:
             parser = build_parser()
@@ -111,7 +93,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             # a group without a subcommand: show that group's help
             (getattr(args, "_parser", None) or parser).print_help()
             return 2 if args.command else 0
-        return int(func(args) or 0)
+        rc = int(func(args) or 0)
+        if handler.count:  # swallowed by a library after the last interrupts.check()
+            print("s2r: Ctrl-C came as the work was finishing; it ran to the end and its outputs are complete",
+                  file=sys.stderr)
+        return rc
     except S2RError as exc:
         if handler.count:
             return _interrupted(real_process)
@@ -127,11 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _interrupted(real_process)
         raise
     finally:
-        if old is not None:
-            try:
-                signal.signal(signal.SIGINT, old)
-            except ValueError:
-                pass
+        interrupts.restore(old)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -53,6 +53,7 @@ from policy.diffusion.ema import EMA
 from policy.diffusion.model import DiffusionPolicyModel
 from policy.diffusion.normalizer import Normalizer
 from policy.diffusion.timestep_sampler import make_timestep_sampler
+from s2r.core import interrupts
 from s2r.core.errors import ConfigError
 
 Evaluator = Callable[[Any, int], dict[str, Any]]
@@ -350,6 +351,7 @@ class Trainer:
         t_last = time.perf_counter()
         with open(log_file, "a", encoding="utf-8") as log:
             while self.step < end:
+                interrupts.check()
                 if max_minutes is not None and time.perf_counter() - t_start > 60.0 * max_minutes:
                     self.save(self.out_dir / "last.pt")
                     break

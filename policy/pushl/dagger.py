@@ -35,6 +35,7 @@ from policy.pushl.evaluate import refuse_test_seeds, run_episode
 from policy.pushl.perturbed_expert import PerturbConfig, PerturbedExpert
 from policy.pushl.policy import Policy, expert_config, load_expert, uses_env
 from policy.pushl.task import start_state, starts_problem
+from s2r.core import interrupts
 from s2r.core.errors import S2RError
 
 
@@ -260,6 +261,7 @@ def collect(checkpoint: str | Path, seeds: Sequence[int], out: str | Path, max_s
     eps: list[dict[str, Any]] = []
     try:
         for ep in it:
+            interrupts.check()
             eps.append(ep)
             if bar is not None:
                 bar.update(1)

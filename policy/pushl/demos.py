@@ -38,6 +38,7 @@ import numpy as np
 from policy.pushl.env import PushLConfig
 from policy.pushl.evaluate import TEST_SEEDS, EpisodeResult, run_episode
 from policy.pushl.task import episode_start, starts_problem
+from s2r.core import interrupts
 from s2r.core.errors import S2RError
 from transforms.sim_mapping import wrap_angle
 
@@ -226,6 +227,7 @@ def generate_demos(
         it = pool.imap_unordered(_run, seeds(), chunksize=1)
     try:
         for seed, res in it:
+            interrupts.check()
             arrived += 1
             prefix.add(seed, res)
             n = len(prefix.successes)

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from policy.pushl.env import PushLEnv
 from policy.pushl.policy import Policy, load_policy  # noqa: F401  (re-exported: the CLI and tests load from here)
 from policy.pushl.task import ARENA_HI, ARENA_LO, STATE_DIM, summarize_episodes
+from s2r.core import interrupts
 from s2r.core.errors import S2RError
 
 #: The seed's test seeds.
@@ -260,6 +261,7 @@ def evaluate_policy(
         it = tqdm(jobs, desc="pushl eval", unit="ep", dynamic_ncols=True)
     results = []
     for seed, st in it:
+        interrupts.check()
         r = run_episode(policy, env, seed=seed, init_state=st, max_steps=max_steps)
         results.append(r)
         if on_episode is not None:

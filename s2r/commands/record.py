@@ -8,6 +8,7 @@ import time
 
 from s2r import argtypes as at
 from s2r.commands._util import print_json
+from s2r.core import interrupts
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -59,6 +60,7 @@ def _record(args: argparse.Namespace) -> int:
     try:
         with RecordingWriter(args.out, cams, attrs={"source": args.source}) as w:
             for i in tqdm(range(args.frames), desc="record", unit="frame", file=sys.stderr):
+                interrupts.check()
                 t0 = time.perf_counter()
                 frame = source.capture()
                 tb = tp = None

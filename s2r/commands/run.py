@@ -10,6 +10,7 @@ import numpy as np
 
 from s2r import argtypes as at
 from s2r.commands._util import print_json
+from s2r.core import interrupts
 
 
 def _initial_states(args: argparse.Namespace) -> list[tuple[str, np.ndarray]]:
@@ -83,6 +84,7 @@ def _run(args: argparse.Namespace) -> int:
             bar = tqdm(total=cfg.max_steps, desc=f"episode {name}", unit="step", file=sys.stderr, leave=False)
 
             def on_step(rec, frame, est, bar=bar):
+                interrupts.check()
                 bar.update(1)
                 if logger is not None:
                     logger.log_step(rec, frame, est, session)

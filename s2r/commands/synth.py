@@ -8,6 +8,7 @@ from typing import Any
 
 from s2r import argtypes as at
 from s2r.commands._util import add_group, print_json
+from s2r.core import interrupts
 
 
 def register(subparsers: Any) -> None:
@@ -85,6 +86,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     q = None
     with RecordingWriter(args.out, rig.cameras, attrs={"source": "s2r synth record", "seed": int(args.seed)}) as w:
         for i in tqdm(range(args.frames), desc="synth record", unit="frame", file=sys.stderr):
+            interrupts.check()
             if i > 0 and args.motion_mm > 0:
                 poses, pusher_xy = random_motion(rng, poses, pusher_xy, mp.scale, args.motion_mm / 1000.0,
                                                  math.radians(args.motion_deg))

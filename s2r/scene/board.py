@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from transforms.rig import CameraModel, save_rig
 from transforms.rigid import as_matrix_list, invert
+from s2r.core import interrupts
 from s2r.core.yaml_file import load_yaml
 
 CALIB_FORMAT = "s2r.synth_calib"
@@ -168,6 +169,7 @@ def _write_calib_dataset(out: Path, views: int, seed: int, board_spec: str | Non
     recs: list[dict[str, Any]] = []
     bar = tqdm(total=views, desc="synth calib", unit="view", disable=not progress)
     for T_target in poses:
+        interrupts.check()
         if len(recs) >= views:
             break
         rec: dict[str, Any] = {"index": len(recs)}
