@@ -6,9 +6,10 @@ partial output. Further SIGINTs are ignored so that a second Ctrl-C cannot cut t
 short.
 
 That one exception can be lost: Python drops a KeyboardInterrupt raised inside a finaliser
-(``__del__``, a weakref callback; it prints "Exception ignored in ...") and a library's
-``except BaseException`` keeps it (trimesh has 144 of them, around its optional imports); the
-command would then run on to the end (CI saw `s2r estimate` do that once). Long loops therefore
+or a weakref callback (it prints "Exception ignored in ..."), and a library's ``except
+BaseException`` keeps it (trimesh has 144 of them); the command would then run on to the end.
+CI saw `s2r estimate` do that once; reproduced, the interrupt had landed in a
+``WeakValueDictionary`` callback that an h5py write set off. Long loops therefore
 call :func:`check` once per item (frame, step, episode, view): if an interrupt has come and the
 work is still going, the exception was lost, and :func:`check` raises it again.
 Outside the command line (no handler installed) :func:`check` does nothing.
